@@ -1,0 +1,139 @@
+"""The ``ergoframe`` command line: the front end over the core (argparse + tqdm)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import ErgoframeError
+
+_EPILOG = "Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60\n  ergoframe list"
+
+
+def _positive_float(name):
+    def parse(text):
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+    return parse
+
+
+def _int(name):
+    def parse(text):
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="ergoframe", description="Visual input to drawing motion by ergodic control.",
+                                 epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from . import __version__
+
+    ap.add_argument("--version", action="version", version=f"ergoframe {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    d = sub.add_parser("draw", help="plan an ergodic drawing and execute it on a robot",
+                       description="Plan an ergodic drawing and execute it. Defaults come from the robot profile; "
+                       "with no source the profile's built-in sample (a portrait) is drawn.")
+    d.add_argument("--robot", default="canvas", help="robot profile: a name (see 'ergoframe list') or a .yaml path")
+    src = d.add_mutually_exclusive_group()
+    src.add_argument("--image", metavar="FILE", help="PNG/JPEG/BMP/TIFF image to draw")
+    src.add_argument("--text", metavar="TEXT", help="text to draw (Hershey font)")
+    src.add_argument("--sample", metavar="NAME", help="built-in sample: portrait, landscape, letter")
+    d.add_argument("--controller", help="controller plugin (profile default)")
+    d.add_argument("--dynamics", help="dynamics plugin (profile default)")
+    d.add_argument("--duration", type=_positive_float("--duration"), help="seconds of drawing")
+    d.add_argument("--coefficients", "-K", type=_int("--coefficients"), help="Fourier coefficients per axis")
+    d.add_argument("--dt", type=_positive_float("--dt"), help="control period, seconds")
+    d.add_argument("--contrast", choices=("auto", "none", "clahe"),
+                   help="contrast step before φ ∝ 1 − I (default auto: background level becomes white)")
+    d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
+    d.add_argument("--out", metavar="DIR", help="run directory (default ergoframe-runs/<time>-…)")
+    d.add_argument("--quiet", "-q", action="store_true", help="no progress bar, print only the run directory")
+
+    sub.add_parser("list", help="list installed controllers, dynamics models, backends and robots")
+    return ap
+
+
+def _progress(quiet: bool):
+    """A tqdm bar that appears only for plans longer than a second, and only on a terminal."""
+    if quiet or not sys.stdout.isatty():
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, desc="planning", unit="%", delay=1.0, leave=False,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}")
+
+    def update(frac: float) -> None:
+        bar.update(max(0, round(100 * frac) - bar.n))
+
+    return update, bar
+
+
+def cmd_draw(a) -> int:
+    from .draw import draw
+
+    update, bar = _progress(a.quiet)
+    try:
+        res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
+                   dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
+                   contrast=a.contrast, seed=a.seed, out=a.out, progress=update)
+    finally:
+        if bar is not None:
+            bar.close()
+    s = res.summary
+    if a.quiet:
+        print(res.out)
+    else:
+        print(f"drew {s['source']} with {s['controller']} + {s['dynamics']} on {s['robot']}: "
+              f"ε = {s['metric_final']:.4g} (uniform ink: {s['metric_uniform']:.4g}), "
+              f"planned in {s['plan_seconds']:.2f} s")
+        print(f"run written to {res.out}  (open drawing.png and report.png)")
+    return 0
+
+
+def cmd_list(a) -> int:
+    from . import registry
+    from .profile import load_profile, profile_paths
+
+    table = registry.check_all()
+    titles = {"controller": "controllers", "dynamics": "dynamics", "backend": "backends"}
+    for kind, title in titles.items():
+        print(f"{title}:")
+        for name, spec in table[kind].items():
+            state = f"BROKEN: {spec.error}" if spec.broken else ""
+            print(f"  {name:<20} {spec.package} {spec.version}  {state}".rstrip())
+    print("robots:")
+    for name, (path, pkg) in profile_paths().items():
+        try:
+            prof = load_profile(path)
+            state = f"backend {prof.backend.name}"
+        except ErgoframeError as exc:
+            state = f"BROKEN: {exc}"
+        print(f"  {name:<20} {pkg}  {state}")
+    for name, spec in table["robots"].items():
+        if spec.broken:
+            print(f"  ({name} from {spec.package})   BROKEN: {spec.error}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if a.command is None:
+        a = ap.parse_args(["draw", *(argv or [])])
+    try:
+        return {"draw": cmd_draw, "list": cmd_list}[a.command](a)
+    except ErgoframeError as exc:
+        print(f"ergoframe: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("ergoframe: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

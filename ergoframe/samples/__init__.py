@@ -1,0 +1,1 @@
+"""Built-in sample images (grey PNGs); SOURCES.md says where each comes from."""

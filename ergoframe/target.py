@@ -1,0 +1,177 @@
+"""Targets: a grey image fitted into the canvas and turned into a density φ (dark = dense).
+
+Image files (PNG, JPEG, BMP, TIFF; 8/16-bit; grey, RGB or RGBA), text rendered with a
+Hershey font, and the built-in samples all end as a grey image I in [0, 1]; the target is
+φ ∝ 1 − I after an optional contrast step, normalised so ∫ φ = 1 over the canvas.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .basis import Basis
+from .errors import InputError, UsageError
+
+__all__ = ["Target", "load_image", "render_text", "load_sample", "sample_names", "CONTRASTS"]
+
+# A decoded image larger than this is read at a reduced scale, so memory stays bounded.
+MAX_FULL_PIXELS = 40_000_000
+# Working resolution of the target grid along the canvas width.
+TARGET_WIDTH_PX = 512
+CONTRASTS = ("auto", "none", "clahe")
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """Width and height from the file header, without decoding the pixels."""
+    from PIL import Image, UnidentifiedImageError
+
+    Image.MAX_IMAGE_PIXELS = None  # only the header is read here
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise InputError(f"{path}: not a readable image ({type(exc).__name__}: {exc})") from None
+
+
+def load_image(path: str | Path) -> np.ndarray:
+    """A grey image in [0, 1] (float, row 0 at the top); alpha is composited on white."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such image file")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: the file is empty (0 bytes)")
+    w, h = _image_size(path)
+    if w * h > MAX_FULL_PIXELS:
+        # Let the decoder shrink the image (JPEG decodes at the reduced scale directly).
+        img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+    else:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise InputError(f"{path}: the image could not be decoded (corrupt or unsupported)")
+    scale = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else 1.0
+    g = img.astype(np.float32) / scale
+    if g.ndim == 3:
+        if g.shape[2] == 4:
+            a = g[..., 3:4]
+            g = g[..., :3] * a + (1.0 - a)
+        g = cv2.cvtColor(g[..., :3], cv2.COLOR_BGR2GRAY) if g.shape[2] >= 3 else g[..., 0]
+    g = np.clip(np.nan_to_num(g, nan=1.0), 0.0, 1.0)
+    max_side = 2048
+    if max(g.shape) > max_side:
+        f = max_side / max(g.shape)
+        g = cv2.resize(g, (max(1, round(g.shape[1] * f)), max(1, round(g.shape[0] * f))),
+                       interpolation=cv2.INTER_AREA)
+    return g.astype(float)
+
+
+def render_text(text: str, aspect: float = 1.0, height_px: int = 512) -> np.ndarray:
+    """Black text on white with OpenCV's Hershey duplex font, filling the frame."""
+    if not text or not text.strip():
+        raise UsageError("--text: the text is empty; give at least one character")
+    lines = text.split("\\n") if "\\n" in text else text.splitlines() or [text]
+    font = cv2.FONT_HERSHEY_DUPLEX
+    W, H = max(8, round(height_px * aspect)), height_px
+    # Measure at unit scale, then scale so the block fills ~80 % of the frame.
+    thick_rel = 0.14  # stroke width relative to line height: a bold letter
+    sizes = [cv2.getTextSize(line, font, 1.0, 1)[0] for line in lines]
+    block_w = max(s[0] for s in sizes)
+    line_h = max(s[1] for s in sizes)
+    block_h = line_h * len(lines) * 1.4
+    scale = 0.8 * min(W / (block_w * (1 + thick_rel)), H / block_h)
+    thickness = max(1, round(thick_rel * line_h * scale))
+    img = np.full((H, W), 255, np.uint8)
+    y0 = (H - block_h * scale) / 2 + line_h * scale
+    for i, (line, (lw, _)) in enumerate(zip(lines, sizes)):
+        x = (W - lw * scale) / 2
+        y = y0 + i * line_h * scale * 1.4
+        cv2.putText(img, line, (round(x), round(y)), font, scale, 0, thickness, cv2.LINE_AA)
+    return img.astype(float) / 255.0
+
+
+def sample_names() -> list[str]:
+    root = resources.files("ergoframe.samples")
+    return sorted(p.name[:-4] for p in root.iterdir() if p.name.endswith(".png"))
+
+
+def load_sample(name: str) -> np.ndarray:
+    names = sample_names()
+    if name not in names:
+        import difflib
+
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f" Did you mean '{close[0]}'?" if close else ""
+        raise UsageError(f"--sample: no sample named '{name}'. Valid samples: {', '.join(names)}.{hint}")
+    with resources.as_file(resources.files("ergoframe.samples") / f"{name}.png") as p:
+        return load_image(p)
+
+
+def adjust_contrast(grey: np.ndarray, mode: str = "auto") -> np.ndarray:
+    """The contrast step before φ ∝ 1 − I.
+
+    ``auto``: the background level (median of a thin frame around the image, when it is
+    light) becomes white and the darkest 1 % black, so a grey studio background carries no
+    ink and the ink goes to the subject. ``clahe``: local histogram equalisation, then
+    ``auto``. ``none``: the raw image.
+    """
+    if mode not in CONTRASTS:
+        raise UsageError(f"contrast: '{mode}' is not a contrast mode. Valid modes: {', '.join(CONTRASTS)}")
+    g = np.asarray(grey, dtype=float)
+    if mode == "none":
+        return g
+    if mode == "clahe":
+        u8 = np.round(g * 255).astype(np.uint8)
+        g = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(u8).astype(float) / 255
+    h, w = g.shape
+    b = max(1, round(0.03 * min(h, w)))
+    frame = np.concatenate([g[:b].ravel(), g[-b:].ravel(), g[:, :b].ravel(), g[:, -b:].ravel()])
+    background = float(np.median(frame))
+    white = background if background >= 0.5 else float(np.percentile(g, 99))
+    black = float(np.percentile(g, 1))
+    if white - black < 1.0 / 255:
+        return g  # no contrast to stretch; blank images are caught by the caller
+    return np.clip((g - black) / (white - black), 0.0, 1.0)
+
+
+@dataclass
+class Target:
+    """The density the controller sees, on a pixel grid covering the whole canvas.
+
+    ``density`` is 1 − I of the fitted image (row 0 at the top, y = Ly), quantised exactly
+    as ``target.png`` stores it, so φ_k recomputes from the written file.
+    """
+
+    density: np.ndarray
+    size: tuple[float, float]
+    source: str
+
+    @classmethod
+    def from_grey(cls, grey: np.ndarray, size: tuple[float, float], source: str,
+                  contrast: str = "auto", width_px: int = TARGET_WIDTH_PX) -> "Target":
+        g = adjust_contrast(grey, contrast)
+        W = int(width_px)
+        H = max(1, round(W * size[1] / size[0]))
+        # Fit inside the canvas keeping the aspect ratio, centred; the rest is white paper.
+        f = min(W / g.shape[1], H / g.shape[0])
+        w, h = max(1, round(g.shape[1] * f)), max(1, round(g.shape[0] * f))
+        interp = cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC
+        fitted = np.clip(cv2.resize(g, (w, h), interpolation=interp), 0.0, 1.0)
+        canvas = np.ones((H, W))
+        x0, y0 = (W - w) // 2, (H - h) // 2
+        canvas[y0 : y0 + h, x0 : x0 + w] = fitted
+        dark = 1.0 - canvas
+        peak = dark.max()
+        if peak < 1.0 / 255:
+            raise InputError(f"{source}: the image is blank (no dark pixels), so there is nothing to draw")
+        png = np.round(255 * (1 - dark / peak)).astype(np.uint8)
+        return cls(density=1.0 - png.astype(float) / 255, size=tuple(map(float, size)), source=source)
+
+    def png(self) -> np.ndarray:
+        """The 8-bit grey image written as target.png (dark = dense)."""
+        return np.round(255 * (1 - self.density)).astype(np.uint8)
+
+    def phi_k(self, basis: Basis) -> np.ndarray:
+        return basis.phi_k(self.density)

@@ -1,0 +1,133 @@
+"""Closed-form ergodic control (Mathew & Mezić 2011, "spectral multiscale coverage").
+
+S_k(t) = t (c_k(t) − φ_k),  B(t) = Σ Λ_k S_k(t) ∇F_k(p(t)).
+First order (ṗ = u):  u = −u_max B / |B|.
+Second order (p̈ = u): u = −u_max (c v + B) / |c v + B|.
+The pen reflects at the canvas border. Each step costs O(K²); cos(kθ) and sin(kθ) for all
+k come from one cos/sin by the Chebyshev recurrence.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ergoframe.interfaces import Controller, Plan
+
+CHUNKS = 50  # progress granularity
+
+
+@numba.njit(cache=True, fastmath=False)
+def _trig(theta, K, c, s):
+    c1, s1 = math.cos(theta), math.sin(theta)
+    c[0], s[0] = 1.0, 0.0
+    if K > 1:
+        c[1], s[1] = c1, s1
+    for k in range(2, K):
+        c[k] = 2.0 * c1 * c[k - 1] - c[k - 2]
+        s[k] = 2.0 * c1 * s[k - 1] - s[k - 2]
+
+
+@numba.njit(cache=True)
+def _reflect(p, v, L):
+    while p < 0.0 or p > L:
+        if p < 0.0:
+            p = -p
+        else:
+            p = 2.0 * L - p
+        v = -v
+    return p, v
+
+
+@numba.njit(cache=True)
+def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
+              u_max, damping, kick, xs, us):
+    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place."""
+    K = phik.shape[0]
+    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
+    px, py, vx, vy = state[0], state[1], state[2], state[3]
+    for i in range(i0, i1):
+        xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
+        _trig(wx[1] * px if K > 1 else 0.0, K, cx, sx)
+        _trig(wy[1] * py if K > 1 else 0.0, K, cy, sy)
+        t = (i + 1) * dt
+        bx = 0.0
+        by = 0.0
+        for a in range(K):
+            ca = cx[a]; sa = sx[a] * wx[a]
+            for b in range(K):
+                f = ca * cy[b] * inv_h[a, b]
+                acc[a, b] += f * dt
+                s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
+                bx -= s * sa * cy[b]
+                by -= s * ca * sy[b] * wy[b]
+        if order == 2:
+            bx += damping * vx
+            by += damping * vy
+        nb = math.sqrt(bx * bx + by * by)
+        if nb > 1e-300:
+            ux = -u_max * bx / nb
+            uy = -u_max * by / nb
+        else:  # no gradient yet (the very first step): a seeded direction
+            ux = u_max * kick[0]
+            uy = u_max * kick[1]
+        us[i, 0] = ux; us[i, 1] = uy
+        if order == 1:
+            px += ux * dt
+            py += uy * dt
+        else:
+            px += vx * dt + 0.5 * ux * dt * dt
+            py += vy * dt + 0.5 * uy * dt * dt
+            vx += ux * dt
+            vy += uy * dt
+        px, vx = _reflect(px, vx, Lx)
+        py, vy = _reflect(py, vy, Ly)
+    state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+
+
+class CFEC(Controller):
+    """Closed-form ergodic control for ṗ = u (first order) and p̈ = u (second order)."""
+
+    name = "cfec"
+    saturates = True
+
+    class Params(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        damping: float = Field(
+            2.0, gt=0, description="second order: velocity gain c in u ∝ −(c v + B), 1/s "
+            "(scaled by the canvas so one value suits any size)")
+
+    @classmethod
+    def unsupported_reason(cls, dynamics):
+        if dynamics.integrator_order in (1, 2) and dynamics.u_max is not None:
+            return None
+        return ("CFEC is closed-form only for a pen that is a first- or second-order "
+                "integrator of a bounded control")
+
+    def plan(self, problem, dynamics, progress=None):
+        basis = problem.basis
+        order = dynamics.integrator_order
+        Lx, Ly = basis.size
+        N = problem.steps
+        x0 = np.asarray(problem.x0, dtype=float)
+        state = np.zeros(4)
+        state[: len(x0)] = x0[:4]
+        acc = np.zeros((basis.K, basis.K))
+        xs = np.empty((N + 1, 4))
+        us = np.zeros((N + 1, 2))
+        angle = np.random.default_rng(problem.seed).uniform(0, 2 * np.pi)
+        kick = np.array([np.cos(angle), np.sin(angle)])
+        inv_h = 1.0 / basis.h
+        lam_h = basis.lam * inv_h
+        damping = self.params.damping
+        bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
+        for i0, i1 in zip(bounds[:-1], bounds[1:]):
+            _cfec_run(order, state, acc, i0, i1, problem.dt, Lx, Ly, problem.phik, lam_h,
+                      inv_h, basis.wx, basis.wy, float(dynamics.u_max), damping, kick, xs, us)
+            if progress is not None:
+                progress(i1 / (N + 1))
+        us[N] = us[N - 1] if N > 0 else us[N]
+        x = xs[:, : dynamics.n]
+        return Plan(t=problem.times, x=x, u=us, pen=xs[:, :2].copy(), info={"order": order})
