@@ -100,7 +100,8 @@ def cmd_list(a) -> int:
     from .profile import load_profile, profile_paths
 
     table = registry.check_all()
-    titles = {"controller": "controllers", "dynamics": "dynamics", "backend": "backends"}
+    titles = {"controller": "controllers", "dynamics": "dynamics", "backend": "backends",
+              "transport": "transports"}
     for kind, title in titles.items():
         print(f"{title}:")
         for name, spec in table[kind].items():

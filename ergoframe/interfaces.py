@@ -108,6 +108,11 @@ class Dynamics(Plugin):
         """A state at rest with the pen at ``pen_xy``."""
         ...
 
+    def linear_model(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(A, B) with f(x, u) = A x + B u when the model is linear and time-invariant,
+        else None. Controllers may use it for a compiled fast path."""
+        return None
+
     def pen(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x)
         return x[..., list(self.pen_index)]

@@ -23,6 +23,7 @@ GROUPS = {
     "controller": "ergoframe.controllers",
     "dynamics": "ergoframe.dynamics",
     "backend": "ergoframe.backends",
+    "transport": "ergoframe.transports",
     "robots": "ergoframe.robots",
 }
 

@@ -53,6 +53,9 @@ class DampedSpring(Dynamics):
         B[2, 0] = B[3, 1] = 1.0
         return B
 
+    def linear_model(self):
+        return self._A(), self.dfdu(None, None)
+
     def initial_state(self, pen_xy):
         p = np.asarray(pen_xy, dtype=float)
         return np.concatenate([p, np.zeros(2), p, np.zeros(2)])

@@ -34,6 +34,9 @@ class SingleIntegrator(Dynamics):
     def initial_state(self, pen_xy):
         return np.asarray(pen_xy, dtype=float).copy()
 
+    def linear_model(self):
+        return self.dfdx(None, None), self.dfdu(None, None)
+
     def step(self, x, u, dt):
         return np.asarray(x, dtype=float) + dt * np.asarray(u, dtype=float)
 
@@ -70,6 +73,9 @@ class DoubleIntegrator(Dynamics):
 
     def initial_state(self, pen_xy):
         return np.concatenate([np.asarray(pen_xy, dtype=float), np.zeros(2)])
+
+    def linear_model(self):
+        return self.dfdx(None, None), self.dfdu(None, None)
 
     def step(self, x, u, dt):
         # Exact for u held constant over the step.
