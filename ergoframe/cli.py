@@ -27,13 +27,20 @@ def _int(name):
     return parse
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error (exit status 2) instead of the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="ergoframe", description="Visual input to drawing motion by ergodic control.",
+    ap = _Parser(prog="ergoframe", description="Visual input to drawing motion by ergodic control.",
                                  epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     from . import __version__
 
     ap.add_argument("--version", action="version", version=f"ergoframe {__version__}")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     d = sub.add_parser("draw", help="plan an ergodic drawing and execute it on a robot",
                        description="Plan an ergodic drawing and execute it. Defaults come from the robot profile; "

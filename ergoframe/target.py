@@ -68,27 +68,31 @@ def load_image(path: str | Path) -> np.ndarray:
     return g.astype(float)
 
 
-def render_text(text: str, aspect: float = 1.0, height_px: int = 512) -> np.ndarray:
-    """Black text on white with OpenCV's Hershey duplex font, filling the frame."""
+def render_text(text: str, aspect: float = 1.0, height_px: int = 512, fill: float = 0.75) -> np.ndarray:
+    """Black text on white with OpenCV's Hershey duplex font, centred, its ink filling
+    ``fill`` of the frame. A literal ``\\n`` in the text starts a new line."""
     if not text or not text.strip():
         raise UsageError("--text: the text is empty; give at least one character")
-    lines = text.split("\\n") if "\\n" in text else text.splitlines() or [text]
-    font = cv2.FONT_HERSHEY_DUPLEX
+    lines = text.replace("\\n", "\n").splitlines() or [text]
+    font, scale = cv2.FONT_HERSHEY_DUPLEX, 4.0
+    thickness = 14  # bold strokes at this scale: a letter with a body to fill
+    (lw, lh), base = max((cv2.getTextSize(s, font, scale, thickness) for s in lines), key=lambda z: z[0][0])
+    pad = 4 * thickness
+    rows = int(len(lines) * lh * 1.6) + 2 * pad + base
+    big = np.full((rows, lw + 2 * pad), 255, np.uint8)
+    for i, line in enumerate(lines):
+        w = cv2.getTextSize(line, font, scale, thickness)[0][0]
+        y = pad + lh + int(i * lh * 1.6)
+        cv2.putText(big, line, ((big.shape[1] - w) // 2, y), font, scale, 0, thickness, cv2.LINE_AA)
+    ys, xs = np.nonzero(big < 255)
+    ink = big[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
     W, H = max(8, round(height_px * aspect)), height_px
-    # Measure at unit scale, then scale so the block fills ~80 % of the frame.
-    thick_rel = 0.14  # stroke width relative to line height: a bold letter
-    sizes = [cv2.getTextSize(line, font, 1.0, 1)[0] for line in lines]
-    block_w = max(s[0] for s in sizes)
-    line_h = max(s[1] for s in sizes)
-    block_h = line_h * len(lines) * 1.4
-    scale = 0.8 * min(W / (block_w * (1 + thick_rel)), H / block_h)
-    thickness = max(1, round(thick_rel * line_h * scale))
+    f = fill * min(W / ink.shape[1], H / ink.shape[0])
+    w, h = max(1, round(ink.shape[1] * f)), max(1, round(ink.shape[0] * f))
+    ink = cv2.resize(ink, (w, h), interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
     img = np.full((H, W), 255, np.uint8)
-    y0 = (H - block_h * scale) / 2 + line_h * scale
-    for i, (line, (lw, _)) in enumerate(zip(lines, sizes)):
-        x = (W - lw * scale) / 2
-        y = y0 + i * line_h * scale * 1.4
-        cv2.putText(img, line, (round(x), round(y)), font, scale, 0, thickness, cv2.LINE_AA)
+    x0, y0 = (W - w) // 2, (H - h) // 2
+    img[y0 : y0 + h, x0 : x0 + w] = ink
     return img.astype(float) / 255.0
 
 

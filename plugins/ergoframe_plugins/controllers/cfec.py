@@ -41,36 +41,41 @@ def _reflect(p, v, L):
     return p, v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
               u_max, damping, kick, xs, us):
     """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place."""
     K = phik.shape[0]
-    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
+    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K); syw = np.empty(K)
     px, py, vx, vy = state[0], state[1], state[2], state[3]
     for i in range(i0, i1):
         xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
         _trig(wx[1] * px if K > 1 else 0.0, K, cx, sx)
         _trig(wy[1] * py if K > 1 else 0.0, K, cy, sy)
         t = (i + 1) * dt
+        for b in range(K):
+            syw[b] = sy[b] * wy[b]
         bx = 0.0
         by = 0.0
         for a in range(K):
-            ca = cx[a]; sa = sx[a] * wx[a]
+            ca = cx[a]
+            gx = 0.0
+            gy = 0.0
             for b in range(K):
-                f = ca * cy[b] * inv_h[a, b]
-                acc[a, b] += f * dt
+                acc[a, b] += ca * cy[b] * inv_h[a, b] * dt
                 s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
-                bx -= s * sa * cy[b]
-                by -= s * ca * sy[b] * wy[b]
+                gx += s * cy[b]
+                gy += s * syw[b]
+            bx -= gx * sx[a] * wx[a]
+            by -= gy * ca
         if order == 2:
             bx += damping * vx
             by += damping * vy
         nb = math.sqrt(bx * bx + by * by)
-        if nb > 1e-300:
+        if i > 0 and nb > 1e-300:
             ux = -u_max * bx / nb
             uy = -u_max * by / nb
-        else:  # no gradient yet (the very first step): a seeded direction
+        else:  # one sample says nothing yet: the first step goes in a seeded direction
             ux = u_max * kick[0]
             uy = u_max * kick[1]
         us[i, 0] = ux; us[i, 1] = uy

@@ -1,0 +1,41 @@
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+
+
+@pytest.fixture
+def run_cli(capsys):
+    """Run the CLI in-process; returns (exit code, stdout, stderr)."""
+    from ergoframe.cli import main
+
+    def run(*args):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse usage errors
+            code = exc.code
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def check_run():
+    """The independent checker shipped in ../shared/tools (skipped when absent)."""
+    tool = SHARED / "tools" / "check_run.py"
+    if not tool.exists():
+        pytest.skip("../shared/tools/check_run.py is not available")
+    import json
+    import subprocess
+
+    def check(run_dir, *extra):
+        out = subprocess.run([sys.executable, str(tool), str(run_dir), *map(str, extra)],
+                             capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    return check

@@ -1,0 +1,33 @@
+"""The core knows no concrete plugin, no CLI library and no terminal I/O (STYLE.md)."""
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+CORE = Path(__file__).resolve().parents[1] / "ergoframe"
+FRONT_END = {"cli.py"}
+FORBIDDEN = ("ergoframe_plugins", "argparse", "tqdm", "click", "rich")
+
+
+@pytest.mark.parametrize("path", sorted(p for p in CORE.glob("*.py") if p.name not in FRONT_END),
+                         ids=lambda p: p.name)
+def test_core_module_imports_no_plugin_or_front_end(path):
+    tree = ast.parse(path.read_text())
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.append(node.module)
+    bad = [n for n in names if n.split(".")[0] in FORBIDDEN]
+    assert not bad, f"{path.name} imports {bad}"
+    assert "print(" not in path.read_text(), f"{path.name} prints: terminal I/O belongs to the CLI"
+
+
+def test_importing_the_core_loads_no_plugin():
+    code = ("import sys, ergoframe, ergoframe.draw, ergoframe.registry, ergoframe.profile;"
+            "print(sorted(m for m in sys.modules if m.startswith(('ergoframe_plugins', 'tqdm', 'argparse'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
