@@ -189,3 +189,30 @@ def test_huge_image_is_downsampled_in_bounded_memory(tmp_path):
     # the dark rectangle sits in the middle of the target
     h, w = tgt.shape
     assert tgt[h // 2, w // 2] < 50 and tgt[5, 5] > 200
+
+
+def _recompute_metric(run: Path) -> float:
+    """ε from trajectory.csv and target.png with the DESIGN.md formulas, written out here
+    without ergoframe's basis module."""
+    s = json.loads((run / "summary.json").read_text())
+    Lx, Ly, K = s["canvas"]["width"], s["canvas"]["height"], s["coefficients"]
+    tr = np.loadtxt(run / "trajectory.csv", delimiter=",", skiprows=1)
+    x, y = tr[:, 1], tr[:, 2]
+    d = 1.0 - cv2.imread(str(run / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    H, W = d.shape
+    px = (np.arange(W) + 0.5) * Lx / W
+    py = Ly - (np.arange(H) + 0.5) * Ly / H
+    eps = 0.0
+    for kx in range(K):
+        for ky in range(K):
+            hk = np.sqrt(Lx * Ly * (0.5 if kx else 1.0) * (0.5 if ky else 1.0))
+            phik = np.sum(d * np.outer(np.cos(ky * np.pi * py / Ly), np.cos(kx * np.pi * px / Lx))) / d.sum() / hk
+            ck = np.mean(np.cos(kx * np.pi * x / Lx) * np.cos(ky * np.pi * y / Ly)) / hk
+            eps += (1 + kx * kx + ky * ky) ** -1.5 * (ck - phik) ** 2
+    return eps
+
+
+def test_metric_final_recomputes_from_the_files(runs_N):
+    run = runs_N["double_integrator"]
+    s = json.loads((run / "summary.json").read_text())
+    assert _recompute_metric(run) == pytest.approx(s["metric_final"], rel=0.03)
