@@ -62,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", "-q", action="store_true", help="no progress bar, print only the run directory")
 
     sub.add_parser("list", help="list installed controllers, dynamics models, backends and robots")
+
+    c = sub.add_parser("check", help="run the conformance suite on a plugin",
+                       description="Run the conformance checks on one plugin, e.g. 'ergoframe check "
+                       "controller:cfec', 'ergoframe check dynamics:unicycle', 'ergoframe check robot:canvas'. "
+                       "A bare NAME is looked up among controllers, dynamics models and backends.")
+    c.add_argument("plugin", metavar="[KIND:]NAME")
     return ap
 
 
@@ -128,13 +134,35 @@ def cmd_list(a) -> int:
     return 0
 
 
+def cmd_check(a) -> int:
+    from . import registry
+    from .conformance import KINDS, run_checks
+    from .errors import UnknownPluginError, UsageError
+
+    kind, _, name = a.plugin.rpartition(":")
+    if kind and kind not in KINDS:
+        raise UsageError(f"check: unknown kind '{kind}'. Valid kinds: {', '.join(KINDS)}")
+    if not kind:
+        found = [k for k in ("controller", "dynamics", "backend") if name in registry.specs(k)]
+        if not found:
+            raise UnknownPluginError(f"check: no controller, dynamics model or backend named '{name}'. "
+                                     "See 'ergoframe list'.")
+        kind = found[0]
+    results = run_checks(kind, name)
+    for c, err in results:
+        print(f"{'PASS' if err is None else 'FAIL'}  {c.id}" + ("" if err is None else f"  — {err}"))
+    failed = sum(err is not None for _, err in results)
+    print(f"{len(results) - failed} passed, {failed} failed")
+    return 1 if failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
     if a.command is None:
         a = ap.parse_args(["draw", *(argv or [])])
     try:
-        return {"draw": cmd_draw, "list": cmd_list}[a.command](a)
+        return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check}[a.command](a)
     except ErgoframeError as exc:
         print(f"ergoframe: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -103,6 +103,23 @@ def _settings(profile: Profile, duration, dt, coefficients, controller, dynamics
     return s
 
 
+def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, float]:
+    """Plan, timed, and check what came back: a Plan of the right shapes, finite throughout."""
+    t0 = time.perf_counter()
+    plan = ctl.plan(problem, dyn, progress=progress)
+    seconds = time.perf_counter() - t0
+    who = f"controller '{ctl.name}'"
+    if not isinstance(plan, Plan):
+        raise PlanningError(f"{who} returned {type(plan).__name__}, not a Plan")
+    n = problem.steps + 1
+    for name, shape in (("t", (n,)), ("x", (n, dyn.n)), ("u", (n, dyn.m)), ("pen", (n, 2))):
+        got = np.shape(getattr(plan, name))
+        if got != shape:
+            raise PlanningError(f"{who} returned {name} of shape {got}, expected {shape}")
+    plan.check_finite()
+    return plan, seconds
+
+
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
          out: str | Path | None = None,
@@ -134,12 +151,7 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
     job = Job(profile=profile, target=target, problem=problem, controller=s["controller"],
               dynamics=dyn, seed=s["seed"])
 
-    t0 = time.perf_counter()
-    plan = ctl.plan(problem, dyn, progress=progress)
-    plan_seconds = time.perf_counter() - t0
-    if not isinstance(plan, Plan):
-        raise PlanningError(f"controller '{s['controller']}' returned {type(plan).__name__}, not a Plan")
-    plan.check_finite()
+    plan, plan_seconds = run_controller(ctl, problem, dyn, progress)
 
     if out is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -20,4 +20,5 @@ dynamics:
   double_integrator: {max_accel: 200.0}    # m/s²; turn radius v²/a ≈ 3 mm
   damped_spring: {max_accel: 200.0}
 controllers:
-  cfec: {damping: 25.0}   # second order: cruise speed ≈ |B| / damping
+  cfec: {cruise_speed: 0.75}   # second order: the speed the pen settles at, m/s
+  pto: {init_speed: 0.75}   # initial sweep at the cfec pen speed: ink coverage ≈ 0.3 in 60 s

@@ -20,7 +20,7 @@ def _plan(target, dyn_name, duration=30.0, dt=0.002, K=20, seed=0, **dyn_params)
     basis = Basis(K, SIZE)
     prob = Problem(basis=basis, phik=target.phi_k(basis), duration=duration, dt=dt,
                    x0=dyn.initial_state(np.array([0.09, 0.1])), seed=seed)
-    ctl = registry.load("controller", "cfec")(damping=25.0)
+    ctl = registry.load("controller", "cfec")(cruise_speed=0.75)
     return ctl.plan(prob, dyn), prob, dyn
 
 

@@ -14,6 +14,7 @@ import numba
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
 
 CHUNKS = 50  # progress granularity
@@ -32,6 +33,8 @@ def _trig(theta, K, c, s):
 
 @numba.njit(cache=True)
 def _reflect(p, v, L):
+    if not math.isfinite(p):
+        return p, v
     while p < 0.0 or p > L:
         if p < 0.0:
             p = -p
@@ -41,10 +44,12 @@ def _reflect(p, v, L):
     return p, v
 
 
-@numba.njit(cache=True, fastmath=True)
+# reassociation lets LLVM vectorise the sums; NaN/inf semantics stay (the finite check needs them)
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
-              u_max, damping, kick, xs, us):
-    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place."""
+              u_max, damping, cruise, kick, xs, us):
+    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place.
+    Returns -1, or the first step whose feedback is not finite (the plan stops there)."""
     K = phik.shape[0]
     cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K); syw = np.empty(K)
     px, py, vx, vy = state[0], state[1], state[2], state[3]
@@ -69,9 +74,15 @@ def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
             bx -= gx * sx[a] * wx[a]
             by -= gy * ca
         if order == 2:
-            bx += damping * vx
-            by += damping * vy
+            # c v + B; with no fixed damping, c = |B| / cruise makes this u ∝ −(v − v_d) with
+            # v_d = −cruise·B/|B|: track the first-order direction at the cruise speed.
+            c = damping if damping > 0.0 else math.sqrt(bx * bx + by * by) / cruise
+            bx += c * vx
+            by += c * vy
         nb = math.sqrt(bx * bx + by * by)
+        if not math.isfinite(nb):
+            state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+            return i
         if i > 0 and nb > 1e-300:
             ux = -u_max * bx / nb
             uy = -u_max * by / nb
@@ -90,6 +101,7 @@ def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
         px, vx = _reflect(px, vx, Lx)
         py, vy = _reflect(py, vy, Ly)
     state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+    return -1
 
 
 class CFEC(Controller):
@@ -100,9 +112,12 @@ class CFEC(Controller):
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
+        cruise_speed: float = Field(
+            0.5, gt=0, description="second order: the speed the pen settles at, m/s; sets the "
+            "velocity gain c = |B| / cruise_speed in u ∝ −(c v + B)")
         damping: float = Field(
-            2.0, gt=0, description="second order: velocity gain c in u ∝ −(c v + B), 1/s "
-            "(scaled by the canvas so one value suits any size)")
+            0.0, ge=0, description="second order: a fixed velocity gain c instead (the published "
+            "form, 0 = use cruise_speed); the pen then settles near |B| / c, which depends on K")
 
     @classmethod
     def unsupported_reason(cls, dynamics):
@@ -126,11 +141,14 @@ class CFEC(Controller):
         kick = np.array([np.cos(angle), np.sin(angle)])
         inv_h = 1.0 / basis.h
         lam_h = basis.lam * inv_h
-        damping = self.params.damping
         bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
-            _cfec_run(order, state, acc, i0, i1, problem.dt, Lx, Ly, problem.phik, lam_h,
-                      inv_h, basis.wx, basis.wy, float(dynamics.u_max), damping, kick, xs, us)
+            bad = _cfec_run(order, state, acc, i0, i1, problem.dt, Lx, Ly, problem.phik, lam_h,
+                            inv_h, basis.wx, basis.wy, float(dynamics.u_max), self.params.damping,
+                            self.params.cruise_speed, kick, xs, us)
+            if bad >= 0:
+                raise PlanningError(f"cfec: the feedback became non-finite at step {bad} "
+                                    f"(t = {bad * problem.dt:.3f} s); check the target and the parameters")
             if progress is not None:
                 progress(i1 / (N + 1))
         us[N] = us[N - 1] if N > 0 else us[N]

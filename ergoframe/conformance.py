@@ -1,0 +1,355 @@
+"""Conformance checks that any plugin, built-in or third-party, can run on itself.
+
+In the spirit of scikit-learn's ``check_estimator``: each check is a named callable that raises
+``AssertionError`` with a message on failure. Use them from pytest::
+
+    from ergoframe.conformance import parametrize_checks
+
+    @parametrize_checks("dynamics", "unicycle")
+    def test_conformance(check):
+        check()
+
+or from the shell: ``ergoframe check dynamics:unicycle``. Checks are chosen by what the plugin
+declares (a controller is run on every installed dynamics model it says it supports; the
+saturation check only for controllers that claim ``saturates``).
+"""
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import registry
+from .basis import Basis
+from .errors import ErgoframeError, IncompatibleError, PlanningError
+from .interfaces import Problem
+
+__all__ = ["Check", "checks", "parametrize_checks", "run_checks"]
+
+KINDS = ("controller", "dynamics", "backend", "robot")
+
+
+@dataclass
+class Check:
+    kind: str
+    plugin: str
+    name: str
+    fn: Callable[[], None]
+
+    @property
+    def id(self) -> str:
+        return f"{self.kind}:{self.plugin}:{self.name}"
+
+    def __call__(self) -> None:
+        self.fn()
+
+
+# -- a small, fixed drawing problem ----------------------------------------------------------
+SIZE = (0.18, 0.20)
+
+
+def _letter_problem(dyn, duration=20.0, dt=0.005, K=10, seed=0, start=(0.5, 0.5)) -> Problem:
+    from .target import Target, render_text
+
+    tgt = Target.from_grey(render_text("N", aspect=SIZE[0] / SIZE[1], height_px=200), SIZE, "text:N")
+    b = Basis(K, SIZE)
+    x0 = dyn.initial_state(np.asarray(start) * np.asarray(SIZE))
+    return Problem(basis=b, phik=tgt.phi_k(b), duration=duration, dt=dt, x0=x0, seed=seed)
+
+
+def _dynamics_for(name: str):
+    """A dynamics model with the parameters of the built-in canvas profile when it has some."""
+    from .profile import load_profile
+
+    try:
+        params = load_profile("canvas").dynamics.get(name, {})
+    except ErgoframeError:
+        params = {}
+    return registry.load("dynamics", name)(**params)
+
+
+# -- controllers -----------------------------------------------------------------------------
+def _controller_checks(name: str) -> Iterator[Check]:
+    from .draw import run_controller
+
+    cls = registry.load("controller", name)
+    dyn_names = []
+    for dname in registry.names("dynamics"):
+        try:
+            dyn = _dynamics_for(dname)
+        except ErgoframeError:
+            continue  # a broken dynamics plugin is not this controller's problem
+        if cls.unsupported_reason(dyn) is None:
+            dyn_names.append(dname)
+
+    def reasons_are_sentences():
+        for dname in registry.names("dynamics"):
+            try:
+                dyn = _dynamics_for(dname)
+            except ErgoframeError:
+                continue
+            why = cls.unsupported_reason(dyn)
+            assert why is None or (isinstance(why, str) and why.strip() and "\n" not in why), \
+                f"unsupported_reason for {dname} must be None or a one-line reason, got {why!r}"
+        assert dyn_names, f"controller {name} supports none of the installed dynamics models"
+
+    yield Check("controller", name, "declares_support", reasons_are_sentences)
+
+    def refuses_unsupported():
+        from .draw import draw
+
+        for dname in registry.names("dynamics"):
+            try:
+                dyn = _dynamics_for(dname)
+            except ErgoframeError:
+                continue
+            if cls.unsupported_reason(dyn) is None:
+                continue
+            with tempfile.TemporaryDirectory() as d:
+                try:
+                    draw("canvas", text="N", controller=name, dynamics=dname, duration=1, out=Path(d) / "r")
+                except IncompatibleError as exc:
+                    assert name in str(exc) and dname in str(exc), f"the refusal must name both: {exc}"
+                else:
+                    raise AssertionError(f"{name} claims it cannot drive {dname}, but draw() did not refuse")
+                assert not (Path(d) / "r").exists(), "a refused run left a run directory"
+
+    yield Check("controller", name, "refuses_unsupported_dynamics", refuses_unsupported)
+
+    for dname in dyn_names:
+        cache: dict = {}
+
+        def planned(dname=dname, cache=cache, seed=0):
+            if seed not in cache:
+                dyn = _dynamics_for(dname)
+                prob = _letter_problem(dyn, seed=seed)
+                cache[seed] = (run_controller(cls(), prob, dyn)[0], prob, dyn)
+            return cache[seed]
+
+        def shapes(planned=planned):
+            plan, prob, dyn = planned()
+            assert np.allclose(plan.t, prob.times), "plan.t must be the problem's sample times"
+            assert plan.pen.shape == (prob.steps + 1, 2)
+            assert np.allclose(plan.pen, np.array([dyn.pen(x) for x in plan.x]), atol=1e-9), \
+                "plan.pen must be the dynamics' pen map of plan.x"
+
+        def inside(planned=planned):
+            plan, _, _ = planned()
+            lo, hi = plan.pen.min(axis=0), plan.pen.max(axis=0)
+            assert np.all(lo >= -1e-9) and np.all(hi <= np.array(SIZE) + 1e-9), \
+                f"pen leaves the canvas: min {lo}, max {hi}, canvas {SIZE}"
+
+        def limits(planned=planned):
+            plan, _, dyn = planned()
+            if not cls.saturates or dyn.u_max is None:
+                return
+            worst = float(np.linalg.norm(plan.u, axis=1).max())
+            assert worst <= dyn.u_max * (1 + 1e-6), f"|u| reaches {worst:.6g} > u_max {dyn.u_max:.6g}"
+
+        def deterministic(planned=planned, dname=dname):
+            plan, prob, dyn = planned()
+            again, _ = run_controller(cls(), _letter_problem(_dynamics_for(dname)), dyn)
+            assert np.array_equal(plan.pen, again.pen), "two plans with the same seed differ"
+
+        def converges(planned=planned):
+            plan, prob, _ = planned()
+            b = prob.basis
+            early = int(round(0.1 * prob.steps))
+            e_early, e_end = b.running_metric(plan.pen, prob.phik, [early, prob.steps])
+            uniform = b.metric(b.phi_k(np.ones((20, 18))), prob.phik)
+            assert e_end < 0.5 * e_early, f"ε at the end {e_end:.4g} is not well below ε at 10 % {e_early:.4g}"
+            assert e_end < 0.2 * uniform, f"ε at the end {e_end:.4g} vs uniform ink {uniform:.4g}"
+
+        def nan_stops(dname=dname):
+            dyn = _dynamics_for(dname)
+            prob = _letter_problem(dyn, duration=2.0)
+            prob.phik = prob.phik.copy()
+            prob.phik[1, 1] = np.nan  # a poisoned target drives the state to NaN
+            try:
+                run_controller(cls(), prob, dyn)
+            except PlanningError as exc:
+                assert "step" in str(exc), f"the error must name the step: {exc}"
+            else:
+                raise AssertionError("a NaN in the problem did not stop the plan")
+
+        for label, fn in (("shapes", shapes), ("inside_canvas", inside), ("control_limits", limits),
+                          ("deterministic", deterministic), ("converges", converges),
+                          ("nan_stops_with_step", nan_stops)):
+            yield Check("controller", name, f"{label}[{dname}]", fn)
+
+
+# -- dynamics --------------------------------------------------------------------------------
+def _fd(fun, z, h=1e-6):
+    cols = []
+    for i in range(len(z)):
+        dz = np.zeros_like(z)
+        dz[i] = h
+        cols.append((np.asarray(fun(z + dz)) - np.asarray(fun(z - dz))) / (2 * h))
+    return np.stack(cols, 1)
+
+
+def _dynamics_checks(name: str) -> Iterator[Check]:
+    cls = registry.load("dynamics", name)
+
+    def sample(seed=0):
+        dyn = _dynamics_for(name)
+        rng = np.random.default_rng(seed)
+        x = dyn.initial_state(np.array([0.08, 0.11])) + 0.3 * rng.normal(size=dyn.n)
+        return dyn, x, rng.normal(size=dyn.m)
+
+    def declared():
+        dyn = cls()
+        assert dyn.n == len(dyn.state_names) > 0 and dyn.m == len(dyn.input_names) > 0
+        assert len(set(dyn.state_names)) == dyn.n, "state names must be unique"
+        assert dyn.u_max is None or dyn.u_max > 0
+
+    def shapes():
+        dyn, x, u = sample()
+        assert np.shape(dyn.f(x, u)) == (dyn.n,)
+        assert np.shape(dyn.dfdx(x, u)) == (dyn.n, dyn.n)
+        assert np.shape(dyn.dfdu(x, u)) == (dyn.n, dyn.m)
+        assert np.shape(dyn.pen(x)) == (2,)
+        assert np.shape(dyn.pen_jacobian(x)) == (2, dyn.n)
+
+    def jacobians():
+        for seed in range(3):
+            dyn, x, u = sample(seed)
+            for label, got, fd in (("df/dx", dyn.dfdx(x, u), _fd(lambda z: dyn.f(z, u), x)),
+                                   ("df/du", dyn.dfdu(x, u), _fd(lambda z: dyn.f(x, z), u)),
+                                   ("pen jacobian", dyn.pen_jacobian(x), _fd(dyn.pen, x))):
+                err = float(np.abs(np.asarray(got) - fd).max())
+                assert err < 1e-5 * (1 + np.abs(fd).max()), f"{label} differs from finite differences by {err:.3g}"
+
+    def pen_map():
+        dyn = _dynamics_for(name)
+        x0 = dyn.initial_state(np.array([0.05, 0.12]))
+        assert np.allclose(dyn.pen(x0), [0.05, 0.12]), "initial_state must put the pen where asked"
+        assert np.allclose(dyn.f(x0, np.zeros(dyn.m)), 0, atol=1e-12), "initial_state must be at rest"
+
+    def stepping():
+        dyn, x, u = sample(1)
+        coarse = dyn.step(x, u, 0.01)
+        fine = np.array(x, dtype=float)
+        for _ in range(100):  # RK4 at 1e-4 as the reference
+            k1 = dyn.f(fine, u); k2 = dyn.f(fine + 5e-5 * k1, u)
+            k3 = dyn.f(fine + 5e-5 * k2, u); k4 = dyn.f(fine + 1e-4 * k3, u)
+            fine = fine + 1e-4 / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        assert np.allclose(coarse, fine, atol=1e-6), "step(x, u, dt) disagrees with integrating f"
+
+    def linear():
+        dyn, x, u = sample(2)
+        lm = dyn.linear_model()
+        if lm is not None:
+            A, B = lm
+            assert np.allclose(A @ x + B @ u, dyn.f(x, u)), "linear_model() does not reproduce f"
+
+    for label, fn in (("declared", declared), ("shapes", shapes), ("jacobians_match_fd", jacobians),
+                      ("pen_map_and_rest", pen_map), ("step_integrates_f", stepping),
+                      ("linear_model_consistent", linear)):
+        yield Check("dynamics", name, label, fn)
+
+
+# -- backends and robots ---------------------------------------------------------------------
+CONTRACT = ("summary.json", "trajectory.csv", "target.png", "metric.csv", "drawing.png", "report.png")
+
+
+def _robot_checks(robot: str) -> Iterator[Check]:
+    """A short real run with the profile; the run directory must meet the contract."""
+    state: dict = {}
+
+    def run():
+        if "res" not in state:
+            from .draw import draw
+            from .profile import load_profile
+
+            prof = load_profile(robot)
+            d = tempfile.mkdtemp(prefix="ergoframe-check-")
+            dur = min(prof.draw.duration, 5.0)
+            state["res"] = draw(robot, text="N", duration=dur, coefficients=10, out=Path(d) / "run")
+        return state["res"]
+
+    def contract():
+        res = run()
+        names = {p.name for p in res.out.iterdir()}
+        missing = set(CONTRACT) - names
+        assert not missing, f"the run directory lacks {sorted(missing)}"
+        head = (res.out / "trajectory.csv").read_text().split("\n", 1)[0]
+        assert head.startswith("t,x,y"), f"trajectory.csv must start with t,x,y, got {head!r}"
+        for key in ("robot", "controller", "dynamics", "duration", "dt", "coefficients", "canvas",
+                    "metric_final", "plan_seconds"):
+            assert key in res.summary, f"summary.json lacks {key}"
+
+    def recomputes():
+        import cv2
+
+        res = run()
+        s = res.summary
+        tr = np.loadtxt(res.out / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
+        t, xy = tr[:, 0], tr[:, 1:3]
+        tu = np.linspace(t[0], t[-1], max(len(t), 2000))
+        xy = np.stack([np.interp(tu, t, xy[:, 0]), np.interp(tu, t, xy[:, 1])], 1)
+        dens = 1 - cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+        b = Basis(s["coefficients"], (s["canvas"]["width"], s["canvas"]["height"]))
+        eps = b.metric(b.c_k(xy), b.phi_k(dens))
+        assert abs(eps - s["metric_final"]) <= 0.03 * s["metric_final"], \
+            f"metric_final {s['metric_final']:.5g} does not recompute ({eps:.5g})"
+
+    yield Check("robot", robot, "writes_the_run_contract", contract)
+    yield Check("robot", robot, "metric_recomputes_from_files", recomputes)
+
+
+def _backend_checks(name: str) -> Iterator[Check]:
+    from .profile import load_profile, profile_paths
+
+    profiles = []
+    for robot, (path, _) in profile_paths().items():
+        try:
+            if load_profile(path).backend.name == name:
+                profiles.append(robot)
+        except ErgoframeError:
+            continue
+    if not profiles:
+        def no_profile():
+            raise AssertionError(f"no installed robot profile uses backend '{name}'; ship one to check it")
+
+        yield Check("backend", name, "has_a_profile", no_profile)
+    for robot in profiles[:1]:
+        for c in _robot_checks(robot):
+            yield Check("backend", name, f"{c.name}[{robot}]", c.fn)
+
+
+def checks(kind: str, name: str) -> list[Check]:
+    """All checks for one plugin (kind: controller, dynamics, backend or robot)."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    if kind == "robot":
+        return list(_robot_checks(name))
+    registry.load(kind, name)  # unknown or broken fails here, with its message
+    return list({"controller": _controller_checks, "dynamics": _dynamics_checks,
+                 "backend": _backend_checks}[kind](name))
+
+
+def run_checks(kind: str, name: str) -> list[tuple[Check, str | None]]:
+    """Run every check; returns (check, None) for a pass or (check, message) for a failure."""
+    out = []
+    for c in checks(kind, name):
+        try:
+            c()
+        except AssertionError as exc:
+            out.append((c, str(exc) or "assertion failed"))
+        except ErgoframeError as exc:
+            out.append((c, f"{type(exc).__name__}: {exc}"))
+        else:
+            out.append((c, None))
+    return out
+
+
+def parametrize_checks(kind: str, name: str):
+    """A pytest decorator: one test per check, with readable ids."""
+    import pytest
+
+    cs = checks(kind, name)
+    return pytest.mark.parametrize("check", cs, ids=[c.id for c in cs])
