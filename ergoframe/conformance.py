@@ -144,10 +144,13 @@ def _controller_checks(name: str) -> Iterator[Check]:
 
         def limits(planned=planned):
             plan, _, dyn = planned()
-            if not cls.saturates or dyn.u_max is None:
+            if not cls.saturates:
                 return
-            worst = float(np.linalg.norm(plan.u, axis=1).max())
-            assert worst <= dyn.u_max * (1 + 1e-6), f"|u| reaches {worst:.6g} > u_max {dyn.u_max:.6g}"
+            admissible = np.array([dyn.saturate(u) for u in plan.u])
+            gap = np.abs(admissible - plan.u).max(axis=1)
+            i = int(np.argmax(gap))
+            assert gap[i] <= 1e-6 * (1 + np.abs(plan.u[i]).max()), \
+                f"u at step {i} = {plan.u[i]} is outside the limits (nearest admissible {admissible[i]})"
 
         def deterministic(planned=planned, dname=dname):
             plan, prob, dyn = planned()

@@ -70,7 +70,9 @@ class Dynamics(Plugin):
       by the default ``pen``, ``pen_jacobian`` and ``reflect``;
     - ``integrator_order`` = 1 (ṗ = u) or 2 (p̈ = u) when the pen is a pure chain of
       integrators of the control, the only systems CFEC handles;
-    - ``u_max``: the bound on |u| (Euclidean), or None when the model has no saturation.
+    - ``u_max``: the bound on |u| (Euclidean), or None when the model has no saturation;
+      ``saturate(u)`` maps any control to the nearest admissible one (override it for other
+      limits, e.g. a forward-only cart).
     """
 
     state_names: ClassVar[tuple[str, ...]] = ()
@@ -90,6 +92,15 @@ class Dynamics(Plugin):
     @property
     def u_max(self) -> float | None:
         return None
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """The nearest admissible control. Default: scale u into the ball |u| ≤ u_max.
+        Models with other limits (a cart that only drives forward) override this."""
+        u = np.asarray(u, dtype=float)
+        if self.u_max is None:
+            return u
+        norm = float(np.linalg.norm(u))
+        return u if norm <= self.u_max else u * (self.u_max / norm)
 
     @abstractmethod
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -1,0 +1,86 @@
+"""Broken third-party plugins, installed for real, do not break ergoframe."""
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+PACKAGES = {
+    "ef-explodes": ("ef_explodes", """
+        [project.entry-points."ergoframe.controllers"]
+        explodes = "ef_explodes:Controller"
+        """, "raise RuntimeError('this plugin needs a GPU driver')\n"),
+    "ef-oldapi": ("ef_oldapi", """
+        [project.entry-points."ergoframe.dynamics"]
+        oldapi = "ef_oldapi:Old"
+        """, textwrap.dedent("""
+        from ergoframe.interfaces import Dynamics
+
+        class Old(Dynamics):
+            api_version = 99
+            name = "oldapi"
+            state_names = ("x", "y")
+            def f(self, x, u): return u
+            def dfdx(self, x, u): return 0 * x
+            def dfdu(self, x, u): return 1
+            def initial_state(self, p): return p
+        """)),
+}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    root = tmp_path_factory.mktemp("isolation")
+    site = root / "site"
+    for dist, (module, eps, src) in PACKAGES.items():
+        pkg = root / dist
+        pkg.mkdir()
+        (pkg / "pyproject.toml").write_text(textwrap.dedent(f"""
+            [build-system]
+            requires = ["setuptools>=64"]
+            build-backend = "setuptools.build_meta"
+            [project]
+            name = "{dist}"
+            version = "1.0"
+            [tool.setuptools]
+            py-modules = ["{module}"]
+            """) + textwrap.dedent(eps))
+        (pkg / f"{module}.py").write_text(src)
+        subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet",
+                        "--target", str(site), str(pkg)], check=True, capture_output=True, cwd=root)
+    return site
+
+
+def _ergoframe(site, *args, cwd):
+    env = dict(os.environ, PYTHONPATH=str(site))
+    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env, cwd=cwd)
+
+
+def test_list_marks_broken_installed_plugins(site, tmp_path):
+    r = _ergoframe(site, "list", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    boom = next(ln for ln in lines if ln.strip().startswith("explodes"))
+    old = next(ln for ln in lines if ln.strip().startswith("oldapi"))
+    assert "ef-explodes 1.0" in boom and "BROKEN" in boom and "needs a GPU driver" in boom
+    assert "ef-oldapi 1.0" in old and "BROKEN" in old and "plugin API version 99" in old
+    assert any(ln.strip().startswith("cfec") and "BROKEN" not in ln for ln in lines)
+
+
+def test_healthy_plugins_still_draw(site, tmp_path):
+    r = _ergoframe(site, "draw", "--text", "N", "--duration", "2", "--out", tmp_path / "run", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "run" / "summary.json").exists()
+
+
+def test_selecting_a_broken_plugin_fails_cleanly(site, tmp_path):
+    r = _ergoframe(site, "draw", "--controller", "explodes", "--duration", "2", "--out", tmp_path / "run",
+                   cwd=tmp_path)
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [
+        "ergoframe: error: controller 'explodes' (from ef-explodes) is broken: "
+        "import failed: RuntimeError: this plugin needs a GPU driver"]
+    assert not (tmp_path / "run").exists()
