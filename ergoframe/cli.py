@@ -63,6 +63,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("list", help="list installed controllers, dynamics models, backends and robots")
 
+    r = sub.add_parser("reproduce", help="the paper's experiment grid: figures, table and claims",
+                       description="Draw the letter N and the portrait with cfec, eisac and pto on the single "
+                       "and double integrator (and the portrait with eisac on damped_spring), then write the "
+                       "paper's figures, table.md and claims.json into --out.")
+    r.add_argument("--out", metavar="DIR", default="ergoframe-reproduce", help="output directory")
+    r.add_argument("--duration", type=_positive_float("--duration"), default=60.0, help="seconds per drawing")
+    r.add_argument("--quiet", "-q", action="store_true", help="print only the output directory")
+
+    e = sub.add_parser("export", help="re-execute an existing run on another robot, without planning",
+                       description="Re-export a run directory for another machine (e.g. G-code for a plotter) "
+                       "from its trajectory.csv, without planning again.")
+    e.add_argument("run_dir", metavar="RUN_DIR", help="an ergoframe run directory")
+    e.add_argument("--robot", required=True, help="robot profile: a name or a .yaml path")
+    e.add_argument("--out", metavar="DIR", help="new run directory (default RUN_DIR-ROBOT)")
+    e.add_argument("--quiet", "-q", action="store_true", help="print only the new run directory")
+
     c = sub.add_parser("check", help="run the conformance suite on a plugin",
                        description="Run the conformance checks on one plugin, e.g. 'ergoframe check "
                        "controller:cfec', 'ergoframe check dynamics:unicycle', 'ergoframe check robot:canvas'. "
@@ -134,6 +150,26 @@ def cmd_list(a) -> int:
     return 0
 
 
+def cmd_reproduce(a) -> int:
+    from .errors import UsageError
+    from .reproduce import reproduce
+
+    if not a.duration > 0:
+        raise UsageError(f"--duration must be a number of seconds > 0. Got {a.duration:g} instead.")
+    say = None if a.quiet else (lambda msg: print(msg, flush=True))
+    out = reproduce(a.out, duration=a.duration, progress=say)
+    print(out if a.quiet else f"figures, table.md and claims.json written to {out}")
+    return 0
+
+
+def cmd_export(a) -> int:
+    from .export import export
+
+    out = export(a.run_dir, a.robot, a.out)
+    print(out if a.quiet else f"exported {a.run_dir} for {a.robot} to {out}")
+    return 0
+
+
 def cmd_check(a) -> int:
     from . import registry
     from .conformance import KINDS, run_checks
@@ -162,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.command is None:
         a = ap.parse_args(["draw", *(argv or [])])
     try:
-        return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check}[a.command](a)
+        return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
+                "reproduce": cmd_reproduce}[a.command](a)
     except ErgoframeError as exc:
         print(f"ergoframe: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import __version__, registry, render
 from .basis import Basis
-from .errors import IncompatibleError, PlanningError, UsageError
+from .errors import IncompatibleError, PlanningError, ProfileError, UsageError
 from .interfaces import Execution, Job, Plan, Problem
 from .profile import MAX_COEFFICIENTS, Profile, load_profile
 from .rundir import RunDir
@@ -130,6 +130,13 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 
+    try:
+        return _draw(profile, s, source, target, out, progress)
+    except ProfileError as exc:  # a plugin's parameters are wrong: say which profile file
+        raise ProfileError(f"{profile.source}: {exc}") from None
+
+
+def _draw(profile, s, source, target, out, progress) -> Result:
     dyn_cls = registry.load("dynamics", s["dynamics"])
     dyn = dyn_cls(_where=f"dynamics.{s['dynamics']}", **profile.dynamics.get(s["dynamics"], {}))
     ctl_cls = registry.load("controller", s["controller"])
