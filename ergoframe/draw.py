@@ -58,11 +58,15 @@ def compatible_controllers(dynamics) -> list[str]:
     return ok
 
 
-def uniform_path(t: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """The path resampled uniformly in time (c_k is a time average)."""
-    if len(t) < 3 or np.allclose(np.diff(t), t[1] - t[0], rtol=1e-6, atol=1e-12):
+def uniform_path(t: np.ndarray, xy: np.ndarray, min_samples: int = 2000) -> np.ndarray:
+    """The path sampled uniformly in time, at least ``min_samples`` points along its straight
+    segments: c_k is a time average of the line the pen draws, not of a few vertices."""
+    if len(t) < 2:
         return xy
-    tu = np.linspace(t[0], t[-1], max(len(t), 2000))
+    uniform = np.allclose(np.diff(t), t[1] - t[0], rtol=1e-6, atol=1e-12)
+    if uniform and len(t) >= min_samples:
+        return xy
+    tu = np.linspace(t[0], t[-1], max(len(t), min_samples))
     return np.stack([np.interp(tu, t, xy[:, 0]), np.interp(tu, t, xy[:, 1])], 1)
 
 
