@@ -22,8 +22,4 @@ dynamics:
 controllers:
   cfec: {cruise_speed: 0.75}   # second order: the speed the pen settles at, m/s
   pto: {init_speed: 0.75}   # initial sweep at the cfec pen speed: ink coverage ≈ 0.3 in 60 s
-  eisac:                  # speed_limit: m/s, soft; a pen driven by acceleration needs one
-    speed_limit: 0.9
-    for_dynamics:         # the spring lags: coarser, longer actions and a firmer speed limit
-      damped_spring: {prediction_step: 0.01, sampling_period: 0.02, horizon: 0.1,
-                      action_duration: 0.05, speed_weight: 1.0}
+  eisac: {speed_limit: 0.9}   # m/s, soft: ink coverage ≈ 0.4 on N in 60 s, ≈ 0.65 on the portrait in 120 s

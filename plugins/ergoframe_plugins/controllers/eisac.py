@@ -1,0 +1,395 @@
+"""Ergodic iterative Sequential Action Control (E-iSAC).
+
+Ansari & Murphey's SAC in the ergodic form of Mavrommati et al. (IEEE T-RO 2018), as used
+by Prabhakar et al. (WAFR 2016); DESIGN.md §4. Every sampling period t_s:
+
+1. predict x over the horizon [t_i, t_i + T] under the nominal schedule (what is left of
+   the previous one, zero after it);
+2. c_k = (memory of the whole drawing so far + prediction) / samples;
+3. adjoint backwards with ∂l/∂x = (2Q/n) Σ Λ_k (c_k − φ_k) ∇F_k(p) mapped through the pen
+   Jacobian, plus a border barrier gradient;
+4. optimal action curve u*(t) = (hᵀρρᵀh + R)⁻¹ (hᵀρρᵀh u_nom + hᵀρ α_d), α_d = γ J;
+5. application time τ = argmin dJ/dλ, duration λ by backtracking until the predicted cost
+   drops, u* saturated to |u| ≤ dynamics.u_max, inserted into the schedule; repeat a few
+   times per period ("iterative"), then execute the first t_s of the schedule.
+
+Linear models (``Dynamics.linear_model()``) run entirely compiled; any other model that
+provides f, ∂f/∂x and ∂f/∂u runs through a Python loop around the same compiled kernels.
+The pen is reflected at the canvas border (never clamped) and a light barrier keeps it off.
+
+Where this departs from the textbook form, and why (measured on the canvas profile):
+- the adjoint is the exact discrete one, reflections included: without the mirror the
+  pen was pushed into the border past a bounce and slid along it;
+- R is relative to the strongest sensitivity of the horizon, because |hᵀρ| shrinks as the
+  memory grows and a fixed R ended up suppressing every action late in a drawing;
+- an optional soft speed limit: a pen driven through its acceleration otherwise rushed to
+  ~30 m/s (the ergodic cost rewards it) and blackened the page;
+- ``for_dynamics`` overrides: the spring-driven pen wants coarser, longer actions.
+"""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ergoframe.errors import PlanningError
+from ergoframe.interfaces import Controller, Dynamics, Plan
+
+from . import _eisac_kernels as kern
+
+CHUNKS = 50  # progress granularity (linear path)
+# Defaults for a pen three or more integrations away from the control (a pen on a spring):
+# its response lags, so the prediction must look further with coarser, longer actions and a
+# firmer speed limit. Measured on the canvas portrait: ε(60 s) 0.015 with these, 1.9 (no
+# better than uniform ink) with the direct-drive defaults.
+SPEED_DIAGONALS = 3.3  # default speed limit, canvas diagonals per second
+SLUGGISH = {"prediction_step": 0.01, "sampling_period": 0.02, "horizon": 0.1,
+            "action_duration": 0.05, "speed_weight": 1.0}
+
+
+class EISAC(Controller):
+    """Receding-horizon ergodic control for any control-affine dynamics model."""
+
+    name = "eisac"
+    saturates = True
+
+    class Params(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        sampling_period: float = Field(
+            0.004, gt=0, description="t_s: how often a new action is planned, s (rounded to a "
+            "whole number of dt, at least one)")
+        horizon: float = Field(
+            0.02, gt=0, description="T: prediction horizon, s (at least one sampling period)")
+        Q: float = Field(1000.0, gt=0, description="weight on the ergodic metric ε in the cost")
+        R: float = Field(1.0, ge=0, description="control weight of the action curve, relative: "
+                         "R = r·max_t |hᵀρ|²·I over the horizon, so one value suits any Q, "
+                         "canvas and time (0: SAC's minimum-norm action)")
+        gamma: float = Field(-100.0, lt=0, description="γ < 0: desired sensitivity α_d = γ J, "
+                             "the cost-change rate the action asks for, 1/s")
+        actions: int = Field(4, ge=1, le=20, description="actions searched per sampling period "
+                             "(the 'iterative' in iSAC)")
+        search_window: float = Field(
+            1.0, gt=0, le=1, description="application time τ is searched over this fraction "
+            "of the horizon, from its start")
+        action_duration: float = Field(
+            0.01, gt=0, description="initial action duration λ of the backtracking search, s")
+        backtrack: float = Field(0.5, gt=0, lt=1, description="factor ω shrinking λ when the "
+                                 "predicted cost does not drop")
+        max_backtracks: int = Field(4, ge=0, le=30, description="shrinks of λ before giving up "
+                                    "on an action")
+        barrier_weight: float = Field(
+            0.1, ge=0, description="weight of the border barrier, relative to ε (0: none; the "
+            "pen is then kept inside by reflection alone)")
+        barrier_margin: float = Field(
+            0.01, gt=0, lt=0.5, description="width of the barrier zone along each border, "
+            "fraction of the canvas side")
+        speed_limit: float | None = Field(
+            None, gt=0, description="soft limit on the pen speed, m/s, for models whose state "
+            "holds the pen velocity (a pen driven by acceleration has no other speed bound); "
+            "None: 3.3 canvas diagonals per second (0.9 m/s on an 18 × 20 cm sheet)")
+        speed_weight: float = Field(0.1, ge=0, description="weight of the speed limit, "
+                                    "relative to ε (0: no speed limit)")
+        prediction_step: float | None = Field(
+            None, gt=0, description="time step of the prediction, s (rounded to a whole number "
+            "of dt; None: dt). A coarser step makes long horizons affordable; each predicted "
+            "control is then held for that many executed steps")
+        nominal: Literal["previous", "zero"] = Field(
+            "previous", description="nominal control of each horizon: what is left of the "
+            "previous schedule (zero after it), or zero")
+        for_dynamics: dict[str, dict[str, Any]] = Field(
+            default_factory=dict, description="overrides of these fields per dynamics model "
+            "name, e.g. {unicycle: {horizon: 0.1}}. Without one, a linear model whose pen is "
+            "three or more integrations from the control gets the lagging-pen defaults "
+            "(prediction_step 0.01, sampling_period 0.02, horizon 0.1, action_duration "
+            "0.05, speed_weight 1) for every field not set explicitly")
+
+        @model_validator(mode="after")
+        def _check_overrides(self):
+            base = self.model_dump(exclude={"for_dynamics"})
+            for name, over in self.for_dynamics.items():
+                if "for_dynamics" in over:
+                    raise ValueError(f"for_dynamics.{name} cannot nest for_dynamics")
+                try:
+                    type(self)(**{**base, **over})
+                except ValidationError as exc:
+                    err = exc.errors()[0]
+                    field = ".".join(str(x) for x in err.get("loc", ()))
+                    msg = "is not a known field" if err.get("type") == "extra_forbidden" \
+                        else err.get("msg", "invalid")
+                    raise ValueError(f"for_dynamics.{name}.{field} {msg}; "
+                                     f"got {err.get('input')!r}") from None
+            return self
+
+    def settings_for(self, dynamics: Dynamics):
+        """The parameters in force for this dynamics model: the lagging-pen defaults where
+        they apply and were not set, then the model's ``for_dynamics`` overrides."""
+        p = self.params
+        merged = p.model_dump(exclude={"for_dynamics"})
+        degree = self.relative_degree(dynamics)
+        if degree is not None and degree >= 3:
+            merged.update({k: v for k, v in SLUGGISH.items() if k not in p.model_fields_set})
+        merged.update(p.for_dynamics.get(dynamics.name, {}))
+        return self.Params(**merged)
+
+    @staticmethod
+    def relative_degree(dynamics: Dynamics) -> int | None:
+        """How many integrations separate the control from the pen (linear models; else None)."""
+        lin = dynamics.linear_model()
+        if lin is None:
+            return None
+        A, B = (np.asarray(a, dtype=float) for a in lin)
+        C = dynamics.pen_jacobian(np.zeros(dynamics.n))
+        M = B
+        for k in range(1, dynamics.n + 1):
+            if np.abs(C @ M).max() > 1e-12:
+                return k
+            M = A @ M
+        return None
+
+    # -- planning -------------------------------------------------------------------------
+    @staticmethod
+    def _sizes(p, problem):
+        """(w, S, H, W, L): executed steps per prediction step; then in prediction steps the
+        sampling period, horizon, search window and initial action duration."""
+        w = 1 if p.prediction_step is None else max(1, int(round(p.prediction_step / problem.dt)))
+        dp = w * problem.dt
+        S = max(1, int(round(p.sampling_period / dp)))
+        H = max(S, int(round(p.horizon / dp)))
+        W = max(1, int(round(p.search_window * H)))
+        L = max(1, int(round(p.action_duration / dp)))
+        return w, S, H, W, L
+
+    @staticmethod
+    def _fast_path(dynamics: Dynamics):
+        """(A, B) for linear models whose pen map, reflection and saturation are the interface
+        defaults (the compiled loop re-implements those), else None."""
+        lin = dynamics.linear_model()
+        cls = type(dynamics)
+        defaults = ("pen", "reflect", "pen_jacobian", "saturate")
+        if lin is None or any(getattr(cls, a) is not getattr(Dynamics, a) for a in defaults):
+            return None
+        return lin
+
+    @staticmethod
+    def _discretise(A, B, dt):
+        """x⁺ = Ad x + Bd u equal to one RK4 step with u held (exact for the integrators)."""
+        n = A.shape[0]
+        Ad = np.eye(n)
+        Bd = np.zeros_like(B, dtype=float)
+        term = np.eye(n)
+        for k in range(1, 5):  # term = (dt A)^(k-1) / (k-1)!
+            Bd = Bd + term @ B * (dt / k)
+            term = term @ A * (dt / k)
+            Ad = Ad + term
+        return Ad, Bd
+
+    def plan(self, problem, dynamics, progress=None):
+        p = self.settings_for(dynamics)
+        basis = problem.basis
+        dt = problem.dt
+        N = problem.steps
+        n, m = dynamics.n, dynamics.m
+        w, S_steps, H, W, L = self._sizes(p, problem)
+        Lx, Ly = basis.size
+        x0 = np.asarray(problem.x0, dtype=float).reshape(-1)
+        if x0.shape != (n,):
+            raise PlanningError(f"eisac: the initial state has {x0.size} entries; dynamics "
+                                f"'{dynamics.name}' has {n}")
+        if not np.isfinite(x0).all():
+            raise PlanningError("eisac: the state is non-finite at step 0 (t = 0.000 s)")
+        u_max = dynamics.u_max
+        u_lim = float(u_max) if u_max is not None else -1.0
+        ip = np.array(dynamics.pen_index, dtype=np.int64)
+        iv = np.array(dynamics.pen_velocity_index if dynamics.pen_velocity_index is not None
+                      else (-1, -1), dtype=np.int64)
+
+        xs = np.empty((N + 1, n))
+        us = np.zeros((N + 1, m))
+        xs[0] = x0
+        phik = np.ascontiguousarray(problem.phik, dtype=float)
+        inv_h = 1.0 / basis.h
+        S_past = basis.F(dynamics.pen(x0)[None])[0].copy()
+        # The seed picks the initial nominal: a gentle push (a tenth of the limit) in a random
+        # direction; the first actions take over from it within a horizon.
+        rng = np.random.default_rng(problem.seed)
+        kick = rng.normal(size=m)
+        kick *= 0.1 * (u_lim if u_lim > 0 else 1.0) / max(np.linalg.norm(kick), 1e-12)
+        kick = np.asarray(dynamics.saturate(kick), dtype=float)
+        sched = np.tile(kick, (H, 1))
+        stats = np.zeros(4)
+        common = dict(w=w, S_steps=S_steps, H=H, W=W, L=L, dt=dt, Lx=Lx, Ly=Ly,
+                      mx=p.barrier_margin * Lx, my=p.barrier_margin * Ly, u_lim=u_lim,
+                      vref=p.speed_limit if p.speed_limit is not None
+                      else SPEED_DIAGONALS * float(np.hypot(Lx, Ly)))
+
+        lin = self._fast_path(dynamics)
+        if lin is not None:
+            Ad, Bd = self._discretise(np.asarray(lin[0], float), np.asarray(lin[1], float), dt)
+            Adp, Bdp = np.eye(n), np.zeros_like(Bd)
+            for _ in range(w):  # w executed steps with the control held
+                Adp, Bdp = Ad @ Adp, Ad @ Bdp + Bd
+            state = x0.copy()
+            periods = np.arange(0, N, S_steps * w)
+            bounds = periods[np.linspace(0, len(periods), CHUNKS + 1).astype(int)[:-1]]
+            bounds = np.unique(np.append(bounds, N))
+            for i0, i1 in zip(bounds[:-1], bounds[1:]):
+                status, step = kern.run_linear(
+                    state, S_past, sched, int(i0), int(i1), N, S_steps, H, W, p.actions, L,
+                    p.backtrack, p.max_backtracks, p.nominal == "zero", Ad, Bd, Adp, Bdp, w,
+                    ip, iv, dt, Lx, Ly, common["mx"], common["my"], p.barrier_weight,
+                    common["vref"], p.speed_weight, phik, basis.lam, inv_h, basis.wx,
+                    basis.wy, p.Q, p.R, p.gamma, u_lim, xs, us, stats)
+                if status == kern.COST_NONFINITE:
+                    self._nonfinite(step, dt, N, "the predicted cost")
+                if status != kern.OK:
+                    self._nonfinite(step, dt, N)
+                if progress is not None:
+                    progress(float(i1) / N)
+            path = "compiled (linear model)"
+        else:
+            self._run_python(p, problem, dynamics, xs, us, S_past, sched, stats, progress,
+                             common)
+            path = "python (nonlinear model)"
+        us[N] = us[N - 1] if N > 0 else us[N]
+        pen = np.ascontiguousarray(dynamics.pen(xs), dtype=float)
+        info = {
+            "path": path,
+            "prediction_step_s": w * dt,
+            "sampling_steps": S_steps * w,
+            "horizon_steps": H * w,
+            "actions_applied_per_search": float(stats[1] / max(stats[0], 1)),
+            "saturated_fraction": float(stats[2] / max(stats[3], 1)),
+        }
+        return Plan(t=problem.times, x=xs, u=us, pen=pen, info=info)
+
+    @staticmethod
+    def _nonfinite(step, dt, N, what="the state"):
+        step = int(min(step, N))
+        hint = ("the dynamics model and its limits" if what == "the state"
+                else "the target φ_k and the weights")
+        raise PlanningError(f"eisac: {what} became non-finite at step {step} "
+                            f"(t = {step * dt:.3f} s); check {hint}")
+
+    # -- any dynamics model ---------------------------------------------------------------
+    def _run_python(self, p, problem, dyn, xs, us, S_past, sched, stats, progress, c):
+        """The same algorithm with the dynamics called from Python (any control-affine model)."""
+        basis = problem.basis
+        N, dt, H, S_steps, W, L0 = problem.steps, problem.dt, c["H"], c["S_steps"], c["W"], c["L"]
+        w = c["w"]
+        dp = w * dt
+        n, m, K = dyn.n, dyn.m, basis.K
+        size = basis.size
+        phik = np.ascontiguousarray(problem.phik, dtype=float)
+        inv_h = 1.0 / basis.h
+        w1x = basis.wx[1] if K > 1 else 0.0
+        w1y = basis.wy[1] if K > 1 else 0.0
+        CX, SX, CY, SY = (np.empty((H, K)) for _ in range(4))
+        S, M, col = np.empty((K, K)), np.empty((K, K)), np.empty(K)
+        G, V, Ustar, dJ = np.empty((H, 2)), np.empty((H, m)), np.empty((H, m)), np.empty(H)
+        A_seq, B_seq, LX = np.empty((H, n, n)), np.empty((H, n, m)), np.empty((H, n))
+        default_jac = type(dyn).pen_jacobian is Dynamics.pen_jacobian
+        # Limits other than the ball |u| ≤ u_max: u* unsaturated, then the model's saturate.
+        own_limits = type(dyn).saturate is not Dynamics.saturate
+        curve_lim = -1.0 if own_limits else c["u_lim"]
+        ip = list(dyn.pen_index)
+        iv = np.array(dyn.pen_velocity_index if dyn.pen_velocity_index is not None
+                      else (-1, -1), dtype=np.int64)
+        vref = c["vref"]
+        GV = np.zeros((H, 2))
+        args = (phik, basis.lam, inv_h)
+        barrier_args = (size[0], size[1], c["mx"], c["my"], p.barrier_weight)
+
+        pen_vel = dyn.pen_velocity_index
+        Fl = np.ones((H, n))
+
+        def simulate(x, U, i):
+            X = np.empty((H + 1, n))
+            X[0] = x
+            Fl[:] = 1.0
+            for j in range(H):
+                raw = dyn.step(X[j], U[j], dp)
+                X[j + 1] = dyn.reflect(raw, size)
+                if not np.isfinite(X[j + 1]).all():
+                    self._nonfinite(i + w * (j + 1), dt, N)
+                for axis in (0, 1):  # mirrored once: the adjoint must see it (see kernels)
+                    if not 0.0 <= raw[ip[axis]] <= size[axis]:
+                        Fl[j, ip[axis]] = -1.0
+                        if pen_vel is not None:
+                            Fl[j, pen_vel[axis]] = -1.0
+            return X, np.ascontiguousarray(dyn.pen(X[1:]), dtype=float)
+
+        x = xs[0].copy()
+        i = 0
+        next_report = 0.0
+        while i < N:
+            n_past = i + 1
+            if p.nominal == "zero":
+                sched[:] = 0.0
+            for _ in range(p.actions):
+                X, P = simulate(x, sched, i)
+                J0 = kern.horizon_cost_grad(P, w, S_past, n_past, *args, basis.wx, basis.wy, p.Q,
+                                            *barrier_args, CX, SX, CY, SY, S, M, col, G)
+                qn = p.Q * w / (n_past + w * H)
+                J0 += qn * kern.speed_cost(X, iv, vref, p.speed_weight, GV, True)
+                if not np.isfinite(J0):
+                    self._nonfinite(i, dt, N, "the predicted cost")
+                for j in range(H):
+                    A_seq[j] = dyn.dfdx(X[j], sched[j])
+                    B_seq[j] = dyn.dfdu(X[j], sched[j])
+                    if default_jac:
+                        LX[j] = 0.0
+                        LX[j, ip] = G[j]
+                    else:
+                        LX[j] = dyn.pen_jacobian(X[j + 1]).T @ G[j]
+                    if iv[0] >= 0:
+                        LX[j, iv] += qn * GV[j]
+                kern.adjoint_tv(LX, A_seq, B_seq, Fl, dp, V)
+                kern.action_curve(V, sched, p.gamma * J0, p.R, curve_lim, Ustar, dJ)
+                if own_limits:
+                    for j in range(H):
+                        Ustar[j] = dyn.saturate(Ustar[j])
+                    dJ[:] = np.einsum("ji,ji->j", V, Ustar - sched)
+                tau = kern.best_time(dJ, W)
+                stats[0] += 1
+                if tau < 0:
+                    break
+                lam_steps, accepted = L0, False
+                for _k in range(p.max_backtracks + 1):
+                    j0 = max(0, tau - lam_steps // 2)
+                    Uc = sched.copy()
+                    Uc[j0:min(H, j0 + lam_steps)] = Ustar[tau]
+                    Xc, Pc = simulate(x, Uc, i)
+                    Jc = kern.horizon_cost(Pc, w, S_past, n_past, *args, w1x, w1y, p.Q,
+                                           *barrier_args, CX, SX, CY, SY, S)
+                    Jc += qn * kern.speed_cost(Xc, iv, vref, p.speed_weight, GV, False)
+                    if Jc < J0:
+                        accepted = True
+                        break
+                    lam_steps = int(lam_steps * p.backtrack)
+                    if lam_steps < 1:
+                        break
+                if not accepted:
+                    break
+                sched[:] = Uc
+                stats[1] += 1
+            steps = S_steps
+            for jj in range(S_steps * w):
+                j = jj // w
+                if i >= N:
+                    break
+                us[i] = sched[j]
+                if c["u_lim"] > 0 and np.linalg.norm(sched[j]) >= c["u_lim"] * (1 - 1e-9):
+                    stats[2] += 1
+                stats[3] += 1
+                x = dyn.reflect(dyn.step(x, sched[j], dt), size)
+                if not np.isfinite(x).all():
+                    self._nonfinite(i + 1, dt, N)
+                i += 1
+                xs[i] = x
+                S_past += basis.F(dyn.pen(x)[None])[0]
+            sched[: H - steps] = sched[steps:].copy()
+            sched[H - steps:] = 0.0
+            if progress is not None and i / N >= next_report:
+                progress(i / N)
+                next_report += 1.0 / CHUNKS
