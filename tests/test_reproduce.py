@@ -1,0 +1,54 @@
+"""The paper's experiment machinery: letter discrimination (Fig. 4d), the spring claim, the grid."""
+import json
+
+import numpy as np
+import pytest
+
+from ergoframe.draw import draw
+from ergoframe.reproduce import Cell, letter_distances, metric_at, reproduce, separation_time
+
+
+@pytest.fixture(scope="module")
+def n_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("letters") / "N"
+    draw("canvas", text="N", controller="cfec", dynamics="single_integrator", duration=60,
+         coefficients=20, out=out)
+    return out
+
+
+def test_the_drawn_letter_is_recognised_and_M_separates_last(n_run):
+    times, dist = letter_distances(n_run)
+    final = {k: d[-1] for k, d in dist.items()}
+    assert min(final, key=final.get) == "N"
+    others = {k: v for k, v in final.items() if k != "N"}
+    assert min(others, key=others.get) == "M"  # the most similar letter stays closest
+    sep = {k: separation_time(times, dist, "N", k) for k in others}
+    assert sep["M"] >= max(sep["J"], sep["L"])
+    # and N is ahead of every other letter well before the end
+    assert max(sep.values()) < 10.0
+
+
+def test_eisac_on_the_damped_spring_reduces_the_metric(tmp_path):
+    res = draw("canvas", sample="portrait", controller="eisac", dynamics="damped_spring", duration=60,
+               out=tmp_path / "spring")
+    e10 = metric_at(res.out, 10.0)
+    assert res.summary["metric_final"] <= 0.7 * e10  # at least 30 % lower than at 10 s
+    assert res.summary["metric_final"] < 0.05 * res.summary["metric_uniform"]
+
+
+def test_reproduce_writes_figures_table_and_claims(tmp_path):
+    cells = [Cell("N", c, "single_integrator") for c in ("cfec", "eisac", "pto")] + \
+            [Cell("N", "cfec", "double_integrator")]
+    out = reproduce(tmp_path / "grid", duration=6.0, cells=cells)
+    for name in ("N_single_integrator.png", "N_double_integrator.png", "metric_N.png", "letters.png"):
+        assert (out / "figures" / name).stat().st_size > 1000
+    table = (out / "table.md").read_text()
+    assert "| N | single_integrator |" in table
+    claims = json.loads((out / "claims.json").read_text())
+    ids = {c["id"] for c in claims["claims"]}
+    assert {"a:N:single_integrator", "b:N"} <= ids
+    for c in claims["claims"]:  # every verdict comes with the numbers it rests on
+        assert c["numbers"] and isinstance(c["holds"], bool)
+    # a cell's ε in the table is the run's own summary, recomputable from its files
+    s = json.loads((out / "runs" / "N-cfec-single_integrator" / "summary.json").read_text())
+    assert f"{s['metric_final']:.3g}" in table
