@@ -264,3 +264,30 @@ def test_adjoint_is_the_exact_gradient(phik_N):
 def test_registered_as_a_plugin():
     assert registry.load("controller", "eisac") is EISAC
     assert EISAC.saturates and EISAC.unsupported_reason(Unicycle()) is None
+
+
+class BoxCart(Unicycle):
+    """Inputs in their own units with box limits: v in [0, 0.3] m/s, ω in ±40 rad/s."""
+
+    v0, w0 = 1.0, 1.0
+
+    @property
+    def u_max(self):
+        return None
+
+    def saturate(self, u):
+        return np.array([np.clip(u[0], 0.0, 0.3), np.clip(u[1], -40.0, 40.0)])
+
+
+def test_action_curve_is_scaled_to_the_input_limits(phik_N):
+    assert np.allclose(EISAC.input_scale(BoxCart()), [0.3, 40.0])
+    assert np.allclose(EISAC.input_scale(builtin("single_integrator", max_speed=0.75)), [0.75, 0.75])
+    dyn = BoxCart()
+    pr = problem(phik_N, dyn, duration=4.0, dt=0.01)
+    plan = EISAC(default_control=[0.3, 0.0], sampling_period=0.05, horizon=0.2,
+                 prediction_step=0.01, action_duration=0.05).plan(pr, dyn)
+    # Unscaled, u* lay along hᵀρ whose v part is ~100× its ω part: the cart stopped more than
+    # half the time and hardly turned. Scaled, it mostly rolls and turns hard when it turns.
+    assert np.mean(plan.u[:, 0] < 0.03) < 0.3
+    assert np.mean(np.abs(plan.u[:, 1]) > 39.0) > 0.03
+    assert eps_at(plan, pr, 4.0) < 0.3 * eps_at(plan, pr, 0.5)

@@ -28,12 +28,12 @@ Where this departs from the textbook form, and why (measured on the canvas profi
 """
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ergoframe.errors import PlanningError
+from ergoframe.errors import PlanningError, ProfileError
 from ergoframe.interfaces import Controller, Dynamics, Plan
 
 from . import _eisac_kernels as kern
@@ -96,7 +96,12 @@ class EISAC(Controller):
             "control is then held for that many executed steps")
         nominal: Literal["previous", "zero"] = Field(
             "previous", description="nominal control of each horizon: what is left of the "
-            "previous schedule (zero after it), or zero")
+            "previous schedule (default_control after it), or default_control throughout")
+        default_control: Optional[list[float]] = Field(
+            None, description="the nominal control where no action is scheduled (None: zero). "
+            "A cart that steers only while rolling needs one, e.g. [0.15, 0] for (v, ω): at rest "
+            "its heading has no effect on the prediction, so no action would ever turn it. "
+            "Setting it uses the Python path")
         for_dynamics: dict[str, dict[str, Any]] = Field(
             default_factory=dict, description="overrides of these fields per dynamics model "
             "name, e.g. {unicycle: {horizon: 0.1}}. Without one, a linear model whose pen is "
@@ -161,9 +166,11 @@ class EISAC(Controller):
         return w, S, H, W, L
 
     @staticmethod
-    def _fast_path(dynamics: Dynamics):
+    def _fast_path(dynamics: Dynamics, p=None):
         """(A, B) for linear models whose pen map, reflection and saturation are the interface
         defaults (the compiled loop re-implements those), else None."""
+        if p is not None and p.default_control is not None:
+            return None
         lin = dynamics.linear_model()
         cls = type(dynamics)
         defaults = ("pen", "reflect", "pen_jacobian", "saturate")
@@ -216,6 +223,15 @@ class EISAC(Controller):
         kick = rng.normal(size=m)
         kick *= 0.1 * (u_lim if u_lim > 0 else 1.0) / max(np.linalg.norm(kick), 1e-12)
         kick = np.asarray(dynamics.saturate(kick), dtype=float)
+        if p.default_control is not None:
+            if len(p.default_control) != m:
+                raise ProfileError(f"eisac: 'default_control' needs {m} values ({', '.join(dynamics.input_names)}) "
+                                   f"for {dynamics.name}; got {len(p.default_control)}")
+            fill = np.asarray(dynamics.saturate(np.asarray(p.default_control, float)), dtype=float)
+            kick = np.asarray(dynamics.saturate(fill + kick), dtype=float)
+        else:
+            fill = np.zeros(m)
+        common_fill = fill
         sched = np.tile(kick, (H, 1))
         stats = np.zeros(4)
         common = dict(w=w, S_steps=S_steps, H=H, W=W, L=L, dt=dt, Lx=Lx, Ly=Ly,
@@ -223,7 +239,7 @@ class EISAC(Controller):
                       vref=p.speed_limit if p.speed_limit is not None
                       else SPEED_DIAGONALS * float(np.hypot(Lx, Ly)))
 
-        lin = self._fast_path(dynamics)
+        lin = self._fast_path(dynamics, p)
         if lin is not None:
             Ad, Bd = self._discretise(np.asarray(lin[0], float), np.asarray(lin[1], float), dt)
             Adp, Bdp = np.eye(n), np.zeros_like(Bd)
@@ -249,7 +265,7 @@ class EISAC(Controller):
             path = "compiled (linear model)"
         else:
             self._run_python(p, problem, dynamics, xs, us, S_past, sched, stats, progress,
-                             common)
+                             dict(common, fill=common_fill))
             path = "python (nonlinear model)"
         us[N] = us[N - 1] if N > 0 else us[N]
         pen = np.ascontiguousarray(dynamics.pen(xs), dtype=float)
@@ -272,6 +288,27 @@ class EISAC(Controller):
                             f"(t = {step * dt:.3f} s); check {hint}")
 
     # -- any dynamics model ---------------------------------------------------------------
+    @staticmethod
+    def input_scale(dyn: Dynamics) -> np.ndarray:
+        """Per input, the largest magnitude ``saturate`` admits along its axis (1 if unbounded).
+
+        SAC's action u* lies along hᵀρ; when the inputs have different units (m/s and rad/s
+        for a cart) one component dwarfs the other and saturating it throws the descent away:
+        the cart drove straight or stopped. Scaling by the limits makes the components
+        comparable; for a ball |u| ≤ u_max every scale is u_max and nothing changes.
+        """
+        m = dyn.m
+        D = np.ones(m)
+        big = 1e9
+        for i in range(m):
+            e = np.zeros(m)
+            e[i] = big
+            hi = abs(float(np.asarray(dyn.saturate(e))[i]))
+            lo = abs(float(np.asarray(dyn.saturate(-e))[i]))
+            span = max(hi, lo)
+            D[i] = span if np.isfinite(span) and span < big else 1.0
+        return D
+
     def _run_python(self, p, problem, dyn, xs, us, S_past, sched, stats, progress, c):
         """The same algorithm with the dynamics called from Python (any control-affine model)."""
         basis = problem.basis
@@ -292,6 +329,8 @@ class EISAC(Controller):
         # Limits other than the ball |u| ≤ u_max: u* unsaturated, then the model's saturate.
         own_limits = type(dyn).saturate is not Dynamics.saturate
         curve_lim = -1.0 if own_limits else c["u_lim"]
+        D = self.input_scale(dyn)
+        Dsafe = np.where(D > 0, D, 1.0)
         ip = list(dyn.pen_index)
         iv = np.array(dyn.pen_velocity_index if dyn.pen_velocity_index is not None
                       else (-1, -1), dtype=np.int64)
@@ -325,7 +364,7 @@ class EISAC(Controller):
         while i < N:
             n_past = i + 1
             if p.nominal == "zero":
-                sched[:] = 0.0
+                sched[:] = c["fill"]
             for _ in range(p.actions):
                 X, P = simulate(x, sched, i)
                 J0 = kern.horizon_cost_grad(P, w, S_past, n_past, *args, basis.wx, basis.wy, p.Q,
@@ -345,7 +384,11 @@ class EISAC(Controller):
                     if iv[0] >= 0:
                         LX[j, iv] += qn * GV[j]
                 kern.adjoint_tv(LX, A_seq, B_seq, Fl, dp, V)
-                kern.action_curve(V, sched, p.gamma * J0, p.R, curve_lim, Ustar, dJ)
+                # The action curve in inputs scaled to their limits (identity for a ball).
+                kern.action_curve(V * D, np.where(D > 0, sched / Dsafe, 0.0), p.gamma * J0,
+                                  p.R, curve_lim / D.max() if curve_lim > 0 else curve_lim,
+                                  Ustar, dJ)
+                Ustar *= D
                 if own_limits:
                     for j in range(H):
                         Ustar[j] = dyn.saturate(Ustar[j])
@@ -389,7 +432,7 @@ class EISAC(Controller):
                 xs[i] = x
                 S_past += basis.F(dyn.pen(x)[None])[0]
             sched[: H - steps] = sched[steps:].copy()
-            sched[H - steps:] = 0.0
+            sched[H - steps:] = c["fill"]
             if progress is not None and i / N >= next_report:
                 progress(i / N)
                 next_report += 1.0 / CHUNKS

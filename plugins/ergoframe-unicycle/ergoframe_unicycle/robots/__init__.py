@@ -1,0 +1,1 @@
+"""Robot profiles shipped by ergoframe-unicycle (each *.yaml file is one)."""

@@ -1,0 +1,62 @@
+"""The example third-party package plugins/ergoframe-unicycle, installed for real into a
+temporary site directory: it is listed with its package, passes conformance and draws an N."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "plugins" / "ergoframe-unicycle"
+sys.path.insert(0, str(PKG / "tests"))
+from letter import letter_scores  # noqa: E402  - the package's own measure of an N
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    root = tmp_path_factory.mktemp("example")
+    site = root / "site"
+    # Build from a copy: an in-tree build would leave build/ and *.egg-info in the repository.
+    src = root / "src"
+    subprocess.run(["cp", "-r", str(PKG), str(src)], check=True)
+    for junk in ("build", "ergoframe_unicycle.egg-info"):
+        subprocess.run(["rm", "-rf", str(src / junk)], check=True)
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet",
+                    "--target", str(site), str(src)], check=True, capture_output=True, cwd=root)
+    return site
+
+
+def _ergoframe(site, *args, cwd):
+    env = dict(os.environ, PYTHONPATH=str(site))
+    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env, cwd=cwd)
+
+
+def test_listed_with_its_package(site, tmp_path):
+    r = _ergoframe(site, "list", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = [ln.split() for ln in r.stdout.splitlines()]
+    assert ["unicycle", "ergoframe-unicycle", "0.1.0"] in lines
+    bot = next(ln for ln in lines if ln and ln[0] == "unicycle_bot")
+    assert bot[1] == "ergoframe-unicycle" and "BROKEN" not in bot
+
+
+def test_conformance_of_the_installed_dynamics(site, tmp_path):
+    r = _ergoframe(site, "check", "dynamics:unicycle", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failed" in r.stdout and "FAIL" not in r.stdout
+
+
+def test_draws_a_recognisable_N_with_eisac(site, tmp_path):
+    out = tmp_path / "run"
+    r = _ergoframe(site, "draw", "--robot", "unicycle_bot", "--controller", "eisac", "--out", out,
+                   "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["dynamics"] == "unicycle" and s["plan_info"]["path"].startswith("python")
+    assert s["metric_final"] < 0.01 * s["metric_uniform"]
+    inside, notches, outside = letter_scores(out)
+    # ink lies on the strokes, the notches between them stay mostly open, nothing outside
+    assert inside > 0.6 and notches < 0.45 * inside and outside < 0.05, (inside, notches, outside)
