@@ -12,20 +12,10 @@ import math
 import numba
 import numpy as np
 
+from ergoframe.kernels import chebyshev
+
 
 # -- ergodic cost ---------------------------------------------------------------------------
-@numba.njit(cache=True)
-def _trig(theta, K, c, s):
-    """cos(kθ), sin(kθ) for k < K by the Chebyshev recurrence (one cos/sin per point)."""
-    c1, s1 = math.cos(theta), math.sin(theta)
-    c[0], s[0] = 1.0, 0.0
-    if K > 1:
-        c[1], s[1] = c1, s1
-    for k in range(2, K):
-        c[k] = 2.0 * c1 * c[k - 1] - c[k - 2]
-        s[k] = 2.0 * c1 * s[k - 1] - s[k - 2]
-
-
 @numba.njit(cache=True)
 def _point(pen, j, n):
     """Point j of the samples followed by the midpoints between consecutive samples."""
@@ -44,8 +34,8 @@ def _ck(pen, M, w1x, w1y, ihx, ihy):
     cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
     for j in range(M):
         px, py = _point(pen, j, n)
-        _trig(w1x * px, K, cx, sx)
-        _trig(w1y * py, K, cy, sy)
+        chebyshev(w1x * px, K, cx, sx)
+        chebyshev(w1y * py, K, cy, sy)
         for a in range(K):
             ca = cx[a]
             for b in range(K):
@@ -66,8 +56,8 @@ def _grad(pen, M, Wh, w1x, w1y, wx, wy):
     cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
     for j in range(M):
         px, py = _point(pen, j, n)
-        _trig(w1x * px, K, cx, sx)
-        _trig(w1y * py, K, cy, sy)
+        chebyshev(w1x * px, K, cx, sx)
+        chebyshev(w1y * py, K, cy, sy)
         gx = 0.0
         gy = 0.0
         for a in range(K):

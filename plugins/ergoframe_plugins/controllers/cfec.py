@@ -16,19 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
+from ergoframe.kernels import chebyshev
 
 CHUNKS = 50  # progress granularity
-
-
-@numba.njit(cache=True, fastmath=False)
-def _trig(theta, K, c, s):
-    c1, s1 = math.cos(theta), math.sin(theta)
-    c[0], s[0] = 1.0, 0.0
-    if K > 1:
-        c[1], s[1] = c1, s1
-    for k in range(2, K):
-        c[k] = 2.0 * c1 * c[k - 1] - c[k - 2]
-        s[k] = 2.0 * c1 * s[k - 1] - s[k - 2]
 
 
 @numba.njit(cache=True)
@@ -55,8 +45,8 @@ def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
     px, py, vx, vy = state[0], state[1], state[2], state[3]
     for i in range(i0, i1):
         xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
-        _trig(wx[1] * px if K > 1 else 0.0, K, cx, sx)
-        _trig(wy[1] * py if K > 1 else 0.0, K, cy, sy)
+        chebyshev(wx[1] * px if K > 1 else 0.0, K, cx, sx)
+        chebyshev(wy[1] * py if K > 1 else 0.0, K, cy, sy)
         t = (i + 1) * dt
         for b in range(K):
             syw[b] = sy[b] * wy[b]
