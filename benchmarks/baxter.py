@@ -1,0 +1,77 @@
+"""Baxter backend speed: IK of a 6000-point drawing, and 60 s of streaming at 1 kHz through Ruckig.
+
+Targets (issue 4): IK ≤ 1 s, streaming ≤ 1 s. Prints medians over several runs.
+usage: python benchmarks/baxter.py [--runs N]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from ergoframe.draw import draw
+from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+
+
+def drawing(n: int):
+    """A real 6000-sample CFEC pen path (portrait, canvas 0.4 × 0.3 m), via the core."""
+    import tempfile, yaml
+    from pathlib import Path
+    from ergoframe.rundir import read_csv
+
+    d = Path(tempfile.mkdtemp())
+    prof = {"name": "bench", "backend": {"name": "canvas"}, "canvas": {"width": 0.4, "height": 0.3},
+            "pen": {"width": 0.003}, "draw": {"duration": n * 0.01, "dt": 0.01, "coefficients": 40},
+            "dynamics": {"single_integrator": {"max_speed": 0.2}}}
+    (d / "p.yaml").write_text(yaml.safe_dump(prof))
+    res = draw(d / "p.yaml", out=d / "run")
+    tr = read_csv(res.out / "trajectory.csv")
+    return tr["t"][:n], np.c_[tr["x"], tr["y"]][:n]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=5)
+    a = ap.parse_args()
+
+    t, xy = drawing(6000)
+    pipe = BaxterPipeline(BaxterParams())
+    board = pipe.board((0.4, 0.3))
+    P = board.points(xy)
+    start = np.array(pipe.p.start_posture)
+    pipe.arm.solve_path(P[:10], board.axis, start)  # compile the numba kernel once
+    ik = []
+    for _ in range(a.runs):
+        t0 = time.perf_counter()
+        Q = pipe.arm.solve_path(P, board.axis, start)
+        ik.append(time.perf_counter() - t0)
+    Pf, _ = pipe.arm.fk_many(Q)
+    print(f"IK, {len(P)} points: median {statistics.median(ik):.3f} s "
+          f"({statistics.median(ik) / len(P) * 1e6:.1f} µs/point), max residual "
+          f"{np.linalg.norm(Pf - P, axis=1).max() * 1e3:.4f} mm  [target ≤ 1 s]")
+
+    # 60 s of drawing at 1 kHz: the same pen path, solved and timed at 1 ms, then streamed.
+    t60, xy60 = drawing(6000)
+    fast = BaxterPipeline(BaxterParams(control_rate=1000.0))
+    motion = fast.solve(t60, xy60, (0.4, 0.3))
+    ref = motion.stacked()
+    draw_ticks = int((ref["phase"] == 2).sum())
+    st = []
+    for _ in range(a.runs):
+        t0 = time.perf_counter()
+        res = fast.stream(motion)
+        st.append(time.perf_counter() - t0)
+    n = len(res.t)
+    per60 = statistics.median(st) * 60000 / n
+    print(f"Ruckig stream at 1 kHz: {n} ticks ({res.t[-1]:.1f} s of motion, {draw_ticks / 1000:.1f} s drawing) in "
+          f"median {statistics.median(st):.3f} s = {per60:.3f} s per 60 s of motion "
+          f"({statistics.median(st) / n * 1e6:.1f} µs/tick)  [target ≤ 1 s per 60 s]")
+    ev = fast.evaluate(res, motion, t60, xy60)
+    print(f"  at 1 kHz: time_scale {motion.info['time_scale']:.3f}, tracking max {ev['tracking_max_mm']:.3f} mm, "
+          f"limit usage {ev['limit_usage']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""The solved motion streamed through the real Ruckig: limits on every sample, tracking,
+safe stop on a transport failure and on a real SIGINT, the run directory."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ergoframe.draw import draw
+from ergoframe.rundir import read_csv
+from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.baxter.motion import PHASES
+from ergoframe_plugins.backends.baxter.stream import StopRequest
+from ergoframe_plugins.transports.udp import UdpTransport
+
+SIZE = (0.4, 0.3)
+TOL = 1e-9
+
+
+def lissajous(duration=10.0, dt=0.01):
+    t = np.arange(0, duration + dt / 2, dt)
+    w = 2 * np.pi / duration
+    xy = np.c_[0.2 + 0.15 * np.sin(2 * w * t), 0.15 + 0.1 * np.sin(3 * w * t + 0.4)]
+    return t, xy
+
+
+@pytest.fixture(scope="module")
+def pipe():
+    return BaxterPipeline(BaxterParams())
+
+
+@pytest.fixture(scope="module")
+def streamed(pipe):
+    t, xy = lissajous()
+    motion = pipe.solve(t, xy, SIZE)
+    return t, xy, motion, pipe.stream(motion)
+
+
+def check_limits(pipe, q, qd, qdd, jerk):
+    lim = pipe.limits
+    assert (q >= lim.lower - TOL).all() and (q <= lim.upper + TOL).all()
+    assert (np.abs(qd) <= lim.velocity * (1 + TOL)).all(), np.abs(qd / lim.velocity).max()
+    assert (np.abs(qdd) <= lim.acceleration * (1 + TOL)).all(), np.abs(qdd / lim.acceleration).max()
+    assert (np.abs(jerk) <= lim.jerk * (1 + TOL)).all(), np.abs(jerk / lim.jerk).max()
+
+
+def test_every_streamed_sample_is_within_the_limits(pipe, streamed):
+    *_, res = streamed
+    check_limits(pipe, res.q, res.qd, res.qdd, res.jerk)
+    # Positions follow the velocities (a jerk switch inside a tick keeps this from being exact).
+    dq = 0.5 * (res.qd[1:] + res.qd[:-1]) * pipe.dt
+    assert np.abs(np.diff(res.q, axis=0) - dq).max() < 1e-4
+
+
+def test_the_motion_runs_start_to_start_through_every_phase(pipe, streamed):
+    *_, res = streamed
+    order = [PHASES[p] for p in res.phase[np.r_[True, np.diff(res.phase) != 0]]]
+    assert order == ["approach", "pen_down", "draw", "pen_up", "return"]
+    np.testing.assert_allclose(res.q[0], pipe.p.start_posture)
+    np.testing.assert_allclose(res.q[-1], pipe.p.start_posture, atol=1e-6)
+    assert np.abs(res.qd[-1]).max() < 1e-6 and res.stopped is None
+
+
+def test_pen_tip_tracks_the_planned_path_within_a_millimetre(pipe, streamed):
+    t, xy, motion, res = streamed
+    ev = pipe.evaluate(res, motion, t, xy)
+    assert ev["tracking_max_mm"] < 1.0 and ev["timing_max_mm"] < 1.0
+    assert ev["pen_height_max_mm"] < 1.0
+    # Off the drawing the pen is lifted: the pen-up ends pen_lift above the board.
+    P, _ = pipe.arm.fk_many(res.q[res.phase_mask("pen_up")][-1:])
+    _, h = motion.board.canvas(P)
+    assert h[0] == pytest.approx(pipe.p.pen_lift, abs=1e-3)
+
+
+def test_a_slow_path_keeps_its_canvas_timing(pipe):
+    t, xy = lissajous(duration=30.0)
+    motion = pipe.solve(t, xy, SIZE)
+    assert motion.info["time_scale"] < 1.03 and motion.info["slowed_fraction"] < 0.05
+    res = pipe.stream(motion)
+    assert pipe.evaluate(res, motion, t, xy)["tracking_max_mm"] < 1.0
+
+
+def test_time_is_stretched_where_the_path_exceeds_the_limits(pipe):
+    t, xy = lissajous(duration=1.5)  # four times faster: ~1.6 m/s at the pen
+    motion = pipe.solve(t, xy, SIZE)
+    res = pipe.stream(motion)
+    check_limits(pipe, res.q, res.qd, res.qdd, res.jerk)
+    assert motion.info["time_scale"] > 1.5 and motion.info["slowed_fraction"] > 0.5
+    assert pipe.evaluate(res, motion, t, xy)["tracking_max_mm"] < 1.0
+
+
+def _udp_sink():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    return sock
+
+
+def test_transport_failure_brakes_within_limits_and_lifts_the_pen(pipe, streamed):
+    t, xy, motion, _ = streamed
+    sink = _udp_sink()
+    tr = UdpTransport(port=sink.getsockname()[1], realtime=False)
+    tr.open(pipe.joint_names, pipe.p.control_rate)
+    draw_start = int(np.argmax(motion.stacked()["phase"] == PHASES.index("draw")))
+    sent = []
+
+    def send(k, tk, q, qd, qdd, phase):
+        if k == draw_start + 150:
+            sink.close()  # the receiver goes away mid-drawing: the next sends are refused
+        tr.send({"seq": k, "positions": q.tolist()})
+        sent.append(k)
+
+    res = pipe.stream(motion, send=send)
+    tr.close()
+    assert res.stopped.startswith("transport failure (TransportError") and res.transport_errors
+    assert draw_start + 150 <= res.stop_tick <= draw_start + 153
+    check_limits(pipe, res.q, res.qd, res.qdd, res.jerk)
+    tail = slice(res.stop_tick, None)
+    phases = {PHASES[p] for p in res.phase[tail][1:]}
+    assert phases == {"stop", "lift"}
+    stop = res.phase_mask("stop")
+    assert np.abs(res.qd[stop][-1]).max() < 1e-9  # standstill before the lift
+    assert np.abs(res.qd[-1]).max() < 1e-9 and np.abs(res.qdd[-1]).max() < 1e-9
+    P, _ = pipe.arm.fk_many(res.q[[-1]])
+    _, h = motion.board.canvas(P)
+    assert h[0] == pytest.approx(pipe.p.pen_lift, abs=1e-3)
+
+
+def test_stop_request_from_another_thread(pipe, streamed):
+    import threading
+
+    *_, motion, _ = streamed
+    stop = StopRequest()
+    threading.Timer(0.3, stop.set, args=("operator",)).start()
+    res = pipe.stream(motion, stop=stop, realtime=True)
+    assert res.stopped == "operator" and 25 <= res.stop_tick <= 40
+    check_limits(pipe, res.q, res.qd, res.qdd, res.jerk)
+    assert np.abs(res.qd[-1]).max() < 1e-9
+
+
+def _profile(tmp_path, transport):
+    prof = yaml.safe_load(Path(__file__).resolve().parents[1].joinpath("robots/baxter.yaml").read_text())
+    prof["name"] = "baxter_test"
+    prof["backend"]["params"]["transport"] = transport
+    path = tmp_path / "baxter_test.yaml"
+    path.write_text(yaml.safe_dump(prof))
+    return path
+
+
+def test_sigint_mid_stream_stops_safely(tmp_path, pipe):
+    log = tmp_path / "commands.jsonl"
+    prof = _profile(tmp_path, {"name": "file", "params": {"path": str(log), "realtime": True}})
+    proc = subprocess.Popen([sys.executable, "-m", "ergoframe.cli", "draw", "--robot", str(prof), "--text", "N",
+                             "--duration", "20", "-K", "10", "--out", str(tmp_path / "run"), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    partial = tmp_path / ".commands.jsonl.partial"
+    deadline = time.time() + 60
+    while not partial.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert partial.exists(), proc.communicate()
+    time.sleep(2.5)  # well into the drawing
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGINT, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "stopped by SIGINT" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()  # an interrupted run is not a result
+    msgs = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [m["seq"] for m in msgs] == list(range(len(msgs)))
+    phases = [m["phase"] for m in msgs]
+    i = phases.index("stop")
+    assert phases[i - 1] in ("pen_down", "draw") and set(phases[i:]) == {"stop", "lift"}
+    q = np.array([m["positions"] for m in msgs])
+    qd = np.array([m["velocities"] for m in msgs])
+    qdd = np.array([m["accelerations"] for m in msgs])
+    jerk = np.diff(qdd, axis=0) / pipe.dt
+    lim = pipe.limits
+    assert (np.abs(qd) <= lim.velocity * (1 + TOL)).all() and (np.abs(qdd) <= lim.acceleration * (1 + TOL)).all()
+    assert (np.abs(jerk) <= lim.jerk * (1 + 1e-6)).all()
+    assert np.abs(qd[i - 1]).max() > 0.01  # it was moving when the signal came
+    assert np.abs(qd[-1]).max() < 1e-9
+    board = pipe.board(SIZE)
+    P, _ = pipe.arm.fk_many(q[[-1]])
+    assert board.canvas(P)[1][0] == pytest.approx(pipe.p.pen_lift, abs=1e-3)
+
+
+def test_draw_writes_joints_csv_and_the_geometry_checks_out(tmp_path, pipe):
+    prof = _profile(tmp_path, {"name": "file"})
+    res = draw(prof, text="N", duration=4, coefficients=10, out=tmp_path / "run")
+    s = res.summary
+    for key in ("tracking_rms_mm", "tracking_max_mm", "time_scale", "min_joint_margin_rad", "board_pose"):
+        assert key in s
+    assert s["tracking_max_mm"] < 1.0 and s["min_joint_margin_rad"] > 0
+    j = read_csv(res.out / "joints.csv")
+    names = pipe.joint_names
+    assert list(j)[:22] == ["t", *names, *[f"{n}_vel" for n in names], *[f"{n}_acc" for n in names]]
+    Q = np.c_[[j[n] for n in names]].T
+    check_limits(pipe, Q, np.c_[[j[f"{n}_vel"] for n in names]].T, np.c_[[j[f"{n}_acc"] for n in names]].T,
+                 np.zeros_like(Q))
+    # Anyone can redo the geometry: board_pose maps trajectory.csv onto the FK of joints.csv.
+    T = np.array(s["board_pose"])
+    tr = read_csv(res.out / "trajectory.csv")
+    drawing = j["phase"] == PHASES.index("draw")
+    P, _ = pipe.arm.fk_many(Q[drawing])
+    xyz = (T[:3, :3] @ np.c_[tr["x"], tr["y"], tr["height"]].T).T + T[:3, 3]
+    np.testing.assert_allclose(xyz, P, atol=1e-6)
+    assert (res.out / "commands.jsonl").read_text().count("\n") == len(j["t"])
