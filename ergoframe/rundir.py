@@ -52,7 +52,7 @@ class RunDir:
             raise OutputError(f"--out {self.out}: cannot write there ({exc.strerror or exc})") from None
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc_value, tb) -> bool:
         assert self.tmp is not None
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)

@@ -39,3 +39,20 @@ def check_run():
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     return check
+
+
+def pip_install_target(src, site, cwd):
+    """A real pip install of the package at ``src`` into the directory ``site`` (offline)."""
+    import subprocess
+
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet",
+                    "--target", str(site), str(src)], check=True, capture_output=True, cwd=cwd)
+
+
+def ergoframe_in(site, *args, cwd):
+    """Run the ergoframe CLI in a subprocess that also sees the packages installed in ``site``."""
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(site))
+    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True,
+                          text=True, env=env, cwd=cwd)

@@ -1,12 +1,12 @@
 """The example third-party package plugins/ergoframe-unicycle, installed for real into a
 temporary site directory: it is listed with its package, passes conformance and draws an N."""
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import ergoframe_in, pip_install_target
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "plugins" / "ergoframe-unicycle"
@@ -23,15 +23,11 @@ def site(tmp_path_factory):
     subprocess.run(["cp", "-r", str(PKG), str(src)], check=True)
     for junk in ("build", "ergoframe_unicycle.egg-info"):
         subprocess.run(["rm", "-rf", str(src / junk)], check=True)
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet",
-                    "--target", str(site), str(src)], check=True, capture_output=True, cwd=root)
+    pip_install_target(src, site, root)
     return site
 
 
-def _ergoframe(site, *args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(site))
-    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True,
-                          text=True, env=env, cwd=cwd)
+_ergoframe = ergoframe_in
 
 
 def test_listed_with_its_package(site, tmp_path):

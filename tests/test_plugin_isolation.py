@@ -1,11 +1,8 @@
 """Broken third-party plugins, installed for real, do not break ergoframe."""
-import os
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import pytest
+from conftest import ergoframe_in, pip_install_target
 
 PACKAGES = {
     "ef-explodes": ("ef_explodes", """
@@ -48,15 +45,11 @@ def site(tmp_path_factory):
             py-modules = ["{module}"]
             """) + textwrap.dedent(eps))
         (pkg / f"{module}.py").write_text(src)
-        subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--quiet",
-                        "--target", str(site), str(pkg)], check=True, capture_output=True, cwd=root)
+        pip_install_target(pkg, site, root)
     return site
 
 
-def _ergoframe(site, *args, cwd):
-    env = dict(os.environ, PYTHONPATH=str(site))
-    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True,
-                          text=True, env=env, cwd=cwd)
+_ergoframe = ergoframe_in
 
 
 def test_list_marks_broken_installed_plugins(site, tmp_path):

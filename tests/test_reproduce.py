@@ -1,7 +1,6 @@
 """The paper's experiment machinery: letter discrimination (Fig. 4d), the spring claim, the grid."""
 import json
 
-import numpy as np
 import pytest
 
 from ergoframe.draw import draw
