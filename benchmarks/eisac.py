@@ -64,6 +64,10 @@ def main() -> None:
           f"median of {a.repeats}: {sec:.2f} s planning ({60.0 / sec:.0f}× real time, "
           f"{1e6 * sec / steps:.1f} µs per step), ε = {eps:.3g}  [target ≤ 3 s]")
     print(f"  {plan.info}")
+    if dyn.name in ("single_integrator", "double_integrator"):
+        sec, eps, _ = run(size, target, dyn, {**params, "nominal": "descent"}, 20, 60.0, dt, a.repeats)
+        print(f"  nominal 'descent' (CFEC's law as feedback nominal): {sec:.2f} s planning, "
+              f"ε = {eps:.3g}")
 
     if not a.quick:
         print("\nscaling (median seconds of planning; ε at the end in brackets)")

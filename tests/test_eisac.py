@@ -291,3 +291,26 @@ def test_action_curve_is_scaled_to_the_input_limits(phik_N):
     assert np.mean(plan.u[:, 0] < 0.03) < 0.3
     assert np.mean(np.abs(plan.u[:, 1]) > 39.0) > 0.03
     assert eps_at(plan, pr, 4.0) < 0.3 * eps_at(plan, pr, 0.5)
+
+
+def test_descent_nominal_on_the_integrators(phik_N):
+    """nominal 'descent' predicts and executes CFEC's law where no action is scheduled."""
+    for name, params in DYNAMICS[:2]:
+        dyn = builtin(name, **params)
+        pr = problem(phik_N, dyn, duration=6.0)
+        plan = EISAC(speed_limit=0.9, nominal="descent").plan(pr, dyn)
+        assert_valid(plan, pr, dyn)
+        early, end = eps_at(plan, pr, 0.5), eps_at(plan, pr, pr.duration)
+        assert end < 0.2 * early, (name, early, end)
+        # The feedback law drives at the limit: the pen is never left idling.
+        assert np.median(np.linalg.norm(plan.u, axis=1)) > 0.9 * dyn.u_max
+    a = EISAC(nominal="descent").plan(problem(phik_N, dyn, duration=1.0, seed=3), dyn)
+    b = EISAC(nominal="descent").plan(problem(phik_N, dyn, duration=1.0, seed=4), dyn)
+    assert not np.allclose(a.x, b.x)  # the seeded first push still counts
+
+
+def test_descent_nominal_rejects_a_lagging_or_nonlinear_pen(phik_N):
+    for dyn in (builtin("damped_spring"), Unicycle()):
+        with pytest.raises(ProfileError, match=r"eisac: nominal 'descent' needs a pen driven directly .*"
+                                               rf"'{dyn.name}' is not"):
+            EISAC(nominal="descent").plan(problem(phik_N, dyn, duration=0.1, dt=0.01), dyn)

@@ -18,6 +18,8 @@ import math
 import numba
 import numpy as np
 
+from ergoframe.kernels import chebyshev
+
 # Status codes returned by the compiled loop.
 OK = 0
 NONFINITE = 1  # the state
@@ -291,10 +293,85 @@ def _adjoint(G, GV, Fl, Ad, Bd, ip, iv, dt, V):
 
 
 @numba.njit(cache=True)
+def descent(x, ip, iv, Mn, wx, wy, cruise, u_max, cx, sx, cy, sy, u):
+    """The descent nominal: CFEC's law on the frozen memory field g = Σ Mn_k F_k·h_k.
+
+    First order u = −u_max ∇g/|∇g|; with the pen velocity in the state, u ∝ −(v − v_d),
+    v_d = −cruise ∇g/|∇g| (track the descent direction at the cruise speed). A feedback
+    nominal makes the horizon predict what the pen would really do next: an open-loop zero
+    nominal lets a double-integrator pen coast straight for the whole horizon, and the
+    far end of that ray then dominates the sensitivity (see the module docstring).
+    """
+    K = Mn.shape[0]
+    px = x[ip[0]]
+    py = x[ip[1]]
+    chebyshev(wx[1] * px if K > 1 else 0.0, K, cx, sx)
+    chebyshev(wy[1] * py if K > 1 else 0.0, K, cy, sy)
+    bx = 0.0
+    by = 0.0
+    for a in range(K):
+        gx = 0.0
+        gy = 0.0
+        for b in range(K):
+            gx += Mn[a, b] * cy[b]
+            gy += Mn[a, b] * wy[b] * sy[b]
+        bx -= gx * wx[a] * sx[a]
+        by -= gy * cx[a]
+    nb = math.sqrt(bx * bx + by * by)
+    if not nb > 1e-300:
+        u[0] = 0.0
+        u[1] = 0.0
+        return
+    if iv[0] >= 0:
+        zx = x[iv[0]] + cruise * bx / nb
+        zy = x[iv[1]] + cruise * by / nb
+    else:
+        zx = bx
+        zy = by
+    nz = math.sqrt(zx * zx + zy * zy)
+    if not nz > 1e-300:
+        u[0] = 0.0
+        u[1] = 0.0
+        return
+    u[0] = -u_max * zx / nz
+    u[1] = -u_max * zy / nz
+
+
+@numba.njit(cache=True)
+def _simulate_cl(x0, U, mask, Ad, Bd, ip, iv, Lx, Ly, Mn, wx, wy, cruise, u_max, cx, sx, cy,
+                 sy, X, P, Fl, Ureal):
+    """_simulate with the descent nominal wherever ``mask`` is 0 (U where it is 1); the
+    controls used go to Ureal."""
+    n = x0.shape[0]
+    m = U.shape[1]
+    X[0, :] = x0
+    u = np.empty(2)
+    for j in range(U.shape[0]):
+        if mask[j]:
+            for b in range(m):
+                Ureal[j, b] = U[j, b]
+        else:
+            descent(X[j], ip, iv, Mn, wx, wy, cruise, u_max, cx, sx, cy, sy, u)
+            Ureal[j, 0] = u[0]
+            Ureal[j, 1] = u[1]
+        for a in range(n):
+            s = 0.0
+            for b in range(n):
+                s += Ad[a, b] * X[j, b]
+            for b in range(m):
+                s += Bd[a, b] * Ureal[j, b]
+            X[j + 1, a] = s
+        _reflect(X[j + 1], ip, iv, Lx, Ly, Fl[j])
+        P[j, 0] = X[j + 1, ip[0]]
+        P[j, 1] = X[j + 1, ip[1]]
+
+
+@numba.njit(cache=True)
 def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam_init,
                omega, max_backtracks, zero_nominal, Ad, Bd, Adp, Bdp, w, ip, iv, dt, Lx, Ly,
                mx, my, wb,
-               vref, wv, phik, lam, inv_h, wx, wy, Q, r, gamma, u_max, xs, us, stats):
+               vref, wv, phik, lam, inv_h, wx, wy, Q, r, gamma, u_max, xs, us, stats,
+               feedback, mask, cruise):
     """Sampling periods starting at steps i0, i0 + w·S_steps, … < i1.
 
     The prediction runs at w·dt with (Adp, Bdp); execution at dt with (Ad, Bd), each
@@ -315,7 +392,9 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
     CX = np.empty((H, K)); SX = np.empty((H, K)); CY = np.empty((H, K)); SY = np.empty((H, K))
     S = np.empty((K, K)); M = np.empty((K, K)); col = np.empty(K)
     G = np.empty((H, 2)); GV = np.empty((H, 2)); V = np.empty((H, m)); Ustar = np.empty((H, m)); dJ = np.empty(H)
-    Uc = np.empty((H, m))
+    Uc = np.empty((H, m)); Ureal = np.empty((H, m)); maskc = np.empty(H, dtype=mask.dtype)
+    Mn = np.empty((K, K)); cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
+    ue = np.zeros(2)
     Fl = np.empty((H, n)); Flc = np.empty((H, n)); sign = np.empty(n)
     w1x = wx[1] if K > 1 else 0.0
     w1y = wy[1] if K > 1 else 0.0
@@ -324,8 +403,18 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
         n_past = i + 1
         if zero_nominal:
             sched[:, :] = 0.0
+            mask[:] = 0
+        if feedback:  # the memory field of this period, frozen over its horizon
+            for a in range(K):
+                for b in range(K):
+                    Mn[a, b] = lam[a, b] * (S_past[a, b] / n_past - phik[a, b]) * inv_h[a, b]
         for _ in range(actions):
-            _simulate(state, sched, Adp, Bdp, ip, iv, Lx, Ly, X, P, Fl)
+            if feedback:
+                _simulate_cl(state, sched, mask, Adp, Bdp, ip, iv, Lx, Ly, Mn, wx, wy, cruise,
+                             u_max, cx, sx, cy, sy, X, P, Fl, Ureal)
+            else:
+                _simulate(state, sched, Adp, Bdp, ip, iv, Lx, Ly, X, P, Fl)
+                Ureal[:, :] = sched
             for j in range(H + 1):
                 for a in range(n):
                     if not math.isfinite(X[j, a]):
@@ -338,7 +427,7 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
                 return COST_NONFINITE, i
             GV *= qn
             _adjoint(G, GV, Fl, Adp, Bdp, ip, iv, dt * w, V)
-            action_curve(V, sched, gamma * J0, r, u_max, Ustar, dJ)
+            action_curve(V, Ureal, gamma * J0, r, u_max, Ustar, dJ)
             tau = best_time(dJ, window)
             stats[0] += 1
             if tau < 0:
@@ -349,9 +438,15 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
                 j0 = max(0, tau - L // 2)
                 j1 = min(H, j0 + L)
                 Uc[:, :] = sched
+                maskc[:] = mask
                 for j in range(j0, j1):
                     Uc[j, :] = Ustar[tau]
-                _simulate(state, Uc, Adp, Bdp, ip, iv, Lx, Ly, Xc, Pc, Flc)
+                    maskc[j] = 1
+                if feedback:
+                    _simulate_cl(state, Uc, maskc, Adp, Bdp, ip, iv, Lx, Ly, Mn, wx, wy, cruise,
+                                 u_max, cx, sx, cy, sy, Xc, Pc, Flc, Ureal)
+                else:
+                    _simulate(state, Uc, Adp, Bdp, ip, iv, Lx, Ly, Xc, Pc, Flc)
                 Jc = horizon_cost(Pc, w, S_past, n_past, phik, lam, inv_h, w1x, w1y, Q, Lx, Ly,
                                   mx, my, wb, CX, SX, CY, SY, S)
                 Jc += qn * speed_cost(Xc, iv, vref, wv, GV, False)
@@ -364,6 +459,7 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
             if not accepted:
                 break
             sched[:, :] = Uc
+            mask[:] = maskc
             stats[1] += 1
         # Execute one sampling period of the schedule.
         steps = S_steps
@@ -371,6 +467,11 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
             j = jj // w
             if i >= N:
                 break
+            if feedback and not mask[j]:
+                if jj % w == 0:  # held for a prediction step, as predicted
+                    descent(state, ip, iv, Mn, wx, wy, cruise, u_max, cx, sx, cy, sy, ue)
+                sched[j, 0] = ue[0]
+                sched[j, 1] = ue[1]
             us[i, :] = sched[j]
             nu = 0.0
             for b in range(m):
@@ -401,6 +502,8 @@ def run_linear(state, S_past, sched, i0, i1, N, S_steps, H, window, actions, lam
         # Shift the schedule: what is left becomes the next nominal, zero after it.
         sched[: H - steps, :] = sched[steps:, :].copy()
         sched[H - steps:, :] = 0.0
+        mask[: H - steps] = mask[steps:].copy()
+        mask[H - steps:] = 0
     return OK, i
 
 

@@ -25,6 +25,18 @@ Where this departs from the textbook form, and why (measured on the canvas profi
 - an optional soft speed limit: a pen driven through its acceleration otherwise rushed to
   ~30 m/s (the ergodic cost rewards it) and blackened the page;
 - ``for_dynamics`` overrides: the spring-driven pen wants coarser, longer actions.
+
+Why the default horizon is short (0.02 s), measured on the canvas profile (letter N, K = 50,
+30 s, dt 0.002): ε grows with the horizon, 0.0015 / 0.0043 / 0.021 / 0.12 at T = 0.02 / 0.05
+/ 0.1 / 0.2 s (double integrator), 0.0013 → 0.003 (single). Not a gradient bug (the adjoint
+matches finite differences) but the open-loop nominal: past the scheduled actions a
+double-integrator pen is predicted to coast straight (reflected) for the rest of the horizon,
+and since an acceleration now moves the predicted pen in proportion to the lag, the far end
+of that ray dominates hᵀρ; the pen shoots straight lines across the sheet. The cost is also
+nearly linear in the few predicted samples (memory ≫ horizon), so a long horizon mostly
+rewards reaching and lingering in the deepest valley of the memory field. ``nominal:
+descent`` (CFEC's law as a feedback nominal: the horizon predicts what the pen would really
+do) halves the damage (T = 0.1 s: 0.0049, 0.2 s: 0.015) but does not reverse it.
 """
 from __future__ import annotations
 
@@ -94,9 +106,11 @@ class EISAC(Controller):
             None, gt=0, description="time step of the prediction, s (rounded to a whole number "
             "of dt; None: dt). A coarser step makes long horizons affordable; each predicted "
             "control is then held for that many executed steps")
-        nominal: Literal["previous", "zero"] = Field(
+        nominal: Literal["previous", "zero", "descent"] = Field(
             "previous", description="nominal control of each horizon: what is left of the "
-            "previous schedule (default_control after it), or default_control throughout")
+            "previous schedule (default_control after it), default_control throughout, or "
+            "'descent': CFEC's feedback law on the memory field, at the speed limit (single "
+            "and double integrator pens only)")
         default_control: Optional[list[float]] = Field(
             None, description="the nominal control where no action is scheduled (None: zero). "
             "A cart that steers only while rolling needs one, e.g. [0.15, 0] for (v, ω): at rest "
@@ -240,12 +254,20 @@ class EISAC(Controller):
                       else SPEED_DIAGONALS * float(np.hypot(Lx, Ly)))
 
         lin = self._fast_path(dynamics, p)
+        if p.nominal == "descent" and (lin is None or self.relative_degree(dynamics) not in (1, 2)
+                                       or u_lim <= 0 or m != 2):
+            raise ProfileError(f"eisac: nominal 'descent' needs a pen driven directly through "
+                               f"its velocity or acceleration by a bounded 2-D control (e.g. "
+                               f"single_integrator, double_integrator); '{dynamics.name}' is not; "
+                               f"use nominal 'previous' or 'zero'")
         if lin is not None:
             Ad, Bd = self._discretise(np.asarray(lin[0], float), np.asarray(lin[1], float), dt)
             Adp, Bdp = np.eye(n), np.zeros_like(Bd)
             for _ in range(w):  # w executed steps with the control held
                 Adp, Bdp = Ad @ Adp, Ad @ Bdp + Bd
             state = x0.copy()
+            feedback = p.nominal == "descent"
+            mask = np.ones(H, dtype=np.int64)  # the seeded kick is the first horizon's nominal
             periods = np.arange(0, N, S_steps * w)
             bounds = periods[np.linspace(0, len(periods), CHUNKS + 1).astype(int)[:-1]]
             bounds = np.unique(np.append(bounds, N))
@@ -255,7 +277,8 @@ class EISAC(Controller):
                     p.backtrack, p.max_backtracks, p.nominal == "zero", Ad, Bd, Adp, Bdp, w,
                     ip, iv, dt, Lx, Ly, common["mx"], common["my"], p.barrier_weight,
                     common["vref"], p.speed_weight, phik, basis.lam, inv_h, basis.wx,
-                    basis.wy, p.Q, p.R, p.gamma, u_lim, xs, us, stats)
+                    basis.wy, p.Q, p.R, p.gamma, u_lim, xs, us, stats, feedback, mask,
+                    common["vref"])
                 if status == kern.COST_NONFINITE:
                     self._nonfinite(step, dt, N, "the predicted cost")
                 if status != kern.OK:
