@@ -6,6 +6,13 @@ Medians over repeated runs after warm-up, on one core (numba is single-threaded 
 """
 from __future__ import annotations
 
+import os
+
+# One core, as the targets are stated: a multi-threaded BLAS on a shared 2-core machine
+# spends more time waiting for its threads than computing a 512 × 512 product.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import statistics
 import subprocess
 import sys
