@@ -1,0 +1,111 @@
+"""Ink the simulated pen leaves on the board, and how the ink compares with the target.
+
+The board is a grid at the canvas resolution (the pixel size of drawing.png). Each physics
+step whose pen tip is within ``reach`` of the board surface and inside the drawing area
+marks the segment from the previous step's tip with the pen width; ink saturates where
+strokes overlap, as a marker's does.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ergoframe.basis import Basis
+from ergoframe.render import drawing_width_px
+
+__all__ = ["InkGrid", "ink_likeness", "overlay"]
+
+SHIFT = 4  # sub-pixel bits for OpenCV's line drawing
+SUPER = 4  # lines are drawn at 4× and area-averaged down, so their width is the pen's, not ±1 px
+
+
+class InkGrid:
+    """Ink on a (H, W) uint8 grid, 255 = clean board, 0 = full ink; row 0 at the top."""
+
+    def __init__(self, size: tuple[float, float], pen_width: float, width_px: int | None = None):
+        self.size = (float(size[0]), float(size[1]))
+        self.W = int(width_px or drawing_width_px(self.size, pen_width))
+        self.H = max(1, round(self.W * self.size[1] / self.size[0]))
+        self.scale = self.W / self.size[0]
+        self.thickness = max(1, int(round(pen_width * self.scale * SUPER)))
+        self._hi = np.full((self.H * SUPER, self.W * SUPER), 255, np.uint8)
+        self.image = np.full((self.H, self.W), 255, np.uint8)
+        self._xy: list[np.ndarray] = []
+        self._on: list[bool] = []
+        self._drawn = 0  # samples already rasterised
+        self.steps_on = 0
+
+    def add(self, xy: np.ndarray, on: bool) -> None:
+        """One physics step: the tip's canvas position and whether it touches the board."""
+        self._xy.append(np.asarray(xy, float)[:2])
+        self._on.append(bool(on))
+        self.steps_on += bool(on)
+
+    def flush(self) -> np.ndarray:
+        """Rasterise the samples added since the last flush; returns the grid."""
+        n = len(self._xy)
+        a = max(0, self._drawn - 1)  # keep the last drawn sample: segments join up
+        if n - a >= 1:
+            xy = np.array(self._xy[a:n])
+            on = np.array(self._on[a:n])
+            pts = np.stack([xy[:, 0] * self.scale, self.H - xy[:, 1] * self.scale], 1) * SUPER
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
+            polys = []
+            for s, e in zip(edges[::2], edges[1::2]):
+                seg = np.round(pts[s:e] * (1 << SHIFT)).astype(np.int32).reshape(-1, 1, 2)
+                if len(seg) == 1:  # a single touch: a dot
+                    seg = np.repeat(seg, 2, axis=0)
+                polys.append(seg)
+            if polys:
+                cv2.polylines(self._hi, polys, False, 0, self.thickness, cv2.LINE_8, shift=SHIFT)
+                self.image = cv2.resize(self._hi, (self.W, self.H), interpolation=cv2.INTER_AREA)
+        self._drawn = n
+        return self.image
+
+    @property
+    def density(self) -> np.ndarray:
+        """The ink as a density: 1 where fully inked, 0 on clean board."""
+        return 1.0 - self.flush().astype(float) / 255.0
+
+    def has_ink(self) -> bool:
+        return bool((self.flush() < 255).any())
+
+    def metric(self, basis: Basis, phik: np.ndarray) -> float:
+        """ε of the ink taken as a density (the paper's assessment of any drawing)."""
+        return basis.metric(basis.phi_k(self.density), phik)
+
+
+def ink_likeness(ink_density: np.ndarray, target_density: np.ndarray, n: int = 64, sigma: float = 1.5) -> float:
+    """Pearson correlation of the blurred ink and target densities at ``n`` px wide (the
+    same scale and blur as the core's path likeness)."""
+    H = max(8, int(round(n * ink_density.shape[0] / ink_density.shape[1])))
+    a = cv2.GaussianBlur(cv2.resize(ink_density.astype(float), (n, H), interpolation=cv2.INTER_AREA), (0, 0), sigma)
+    b = cv2.GaussianBlur(cv2.resize(np.asarray(target_density, float), (n, H), interpolation=cv2.INTER_AREA),
+                         (0, 0), sigma)
+    a, b = a.ravel() - a.mean(), b.ravel() - b.mean()
+    den = np.linalg.norm(a) * np.linalg.norm(b)
+    return float(a @ b / den) if den > 0 else 0.0
+
+
+def overlay(rgb: np.ndarray, seg: np.ndarray, board_id: int, ink: np.ndarray, corners_px: np.ndarray,
+            colour=(20, 30, 85)) -> np.ndarray:
+    """The ink drawn into a camera image: warped onto the drawing area's projected corners
+    (top-left, top-right, bottom-right, bottom-left) and shown only where the board is
+    visible, so the arm in front of it hides it."""
+    h, w = rgb.shape[:2]
+    alpha = 1.0 - ink.astype(np.float32) / 255.0
+    span = float(np.linalg.norm(corners_px[1] - corners_px[0]))
+    if span < 2:
+        return rgb
+    # Shrink first so the warp does not alias thin lines away.
+    k = min(1.0, 2.0 * span / ink.shape[1])
+    if k < 1.0:
+        alpha = cv2.resize(alpha, (max(2, int(ink.shape[1] * k)), max(2, int(ink.shape[0] * k))),
+                           interpolation=cv2.INTER_AREA)
+    ah, aw = alpha.shape
+    src = np.float32([[0, 0], [aw, 0], [aw, ah], [0, ah]])
+    M = cv2.getPerspectiveTransform(src, np.float32(corners_px))
+    a = cv2.warpPerspective(alpha, M, (w, h), flags=cv2.INTER_LINEAR, borderValue=0.0)
+    a = np.where(seg == board_id, np.clip(a * 1.15, 0.0, 1.0), 0.0)[..., None]
+    out = rgb.astype(np.float32) * (1 - a) + np.asarray(colour, np.float32) * a
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

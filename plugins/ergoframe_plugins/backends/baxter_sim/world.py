@@ -1,0 +1,295 @@
+"""The PyBullet world: Baxter from example-robot-data, a marker fixed to the gripper, a board.
+
+The pen is a link of the robot (a fixed joint to ``<side>_gripper``), so it is as rigid as
+the arm; its tip is a sphere whose contact is made compliant (``tip_stiffness``), as a felt
+tip is. The board is a static box whose front face lies ``press_depth`` in front of the plane
+the planner drew on, so position control presses the tip into it by about that much.
+Collisions: robot links against the board only (self-collision off, as on the real arm's
+planner); the finger boxes end 18–33 mm past the gripper, well behind the pen tip.
+"""
+from __future__ import annotations
+
+import os
+import re
+import sys
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ergoframe.errors import PluginError, UsageError
+
+from ..baxter.kinematics import JOINTS, urdf_path
+from ..baxter.motion import Board
+
+__all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepared_urdf"]
+
+PEN_LINK = "pen"
+PEN_BODY_RADIUS = 0.009  # a whiteboard marker's barrel, m
+TIP_CLEARANCE = 0.015  # the barrel's collision ends this far behind the tip: only the tip touches
+
+
+def pybullet_module():
+    try:
+        import pybullet
+    except ImportError as exc:  # the plugin is then listed as broken with this reason
+        raise PluginError(f"the baxter_sim backend needs PyBullet (pip install pybullet): {exc}") from None
+    return pybullet
+
+
+@contextmanager
+def _quiet_stdout():
+    """PyBullet's C++ loader prints a warning per link without inertia straight to fd 1."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # captured stdout without a descriptor
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+def check_meshes(urdf: Path, share: Path) -> list[Path]:
+    """Every mesh the URDF names, resolved; PluginError naming the first missing one."""
+    text = urdf.read_text()
+    paths = []
+    for uri in sorted(set(re.findall(r'filename="([^"]+)"', text))):
+        p = share / uri[len("package://"):] if uri.startswith("package://") else (urdf.parent / uri)
+        if not p.is_file():
+            raise PluginError(f"the Baxter URDF {urdf} names the mesh {p}, which does not exist: reinstall "
+                              "example-robot-data (pip install --force-reinstall example-robot-data)")
+        paths.append(p)
+    return paths
+
+
+def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Path | None = None,
+                  share: Path | None = None) -> str:
+    """The URDF text with absolute mesh paths and a pen link fixed to ``<side>_gripper``."""
+    if urdf_file is None:
+        urdf_file, share = urdf_path()
+    if not urdf_file.is_file():
+        raise PluginError(f"no Baxter URDF at {urdf_file}: install example-robot-data (pip install example-robot-data)")
+    share = share if share is not None else urdf_file.parent
+    check_meshes(urdf_file, share)
+    text = urdf_file.read_text().replace('filename="package://', f'filename="{share.as_posix()}/')
+    L, r = pen_length, pen_radius
+    barrel = L - TIP_CLEARANCE
+    pen = f"""
+  <link name="{PEN_LINK}">
+    <inertial><origin xyz="0 0 {L / 2:.6f}"/><mass value="0.02"/>
+      <inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="1e-6"/></inertial>
+    <visual><origin xyz="0 0 {barrel / 2:.6f}"/><geometry><cylinder radius="{PEN_BODY_RADIUS}" length="{barrel:.6f}"/></geometry>
+      <material name="pen_barrel"><color rgba="0.92 0.92 0.95 1"/></material></visual>
+    <visual><origin xyz="0 0 {barrel + TIP_CLEARANCE / 2:.6f}"/>
+      <geometry><cylinder radius="{max(r, 0.002):.6f}" length="{TIP_CLEARANCE:.6f}"/></geometry>
+      <material name="pen_tip"><color rgba="0.05 0.1 0.45 1"/></material></visual>
+    <collision><origin xyz="0 0 {barrel / 2:.6f}"/><geometry><cylinder radius="{PEN_BODY_RADIUS}" length="{barrel:.6f}"/></geometry></collision>
+    <collision><origin xyz="0 0 {L - r:.6f}"/><geometry><sphere radius="{r:.6f}"/></geometry></collision>
+  </link>
+  <joint name="{side}_pen_fixed" type="fixed">
+    <parent link="{side}_gripper"/><child link="{PEN_LINK}"/><origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
+</robot>"""
+    head, sep, _ = text.rpartition("</robot>")
+    if not sep:
+        raise PluginError(f"{urdf_file} is not a URDF (no </robot>)")
+    return head + pen
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    side: str
+    pen_length: float
+    pen_radius: float
+    physics_dt: float
+    position_gain: float
+    velocity_gain: float
+    tip_stiffness: float
+    tip_damping: float
+    press_depth: float
+    board_margin: float
+    board_thickness: float
+    gravity: bool = True
+    gui: bool = False
+
+
+class SimWorld:
+    """A connected PyBullet world; use as a context manager so the connection is closed."""
+
+    def __init__(self, cfg: WorldConfig, board: Board):
+        self.cfg = cfg
+        self.plan_board = board
+        self.p = pybullet_module()
+        self.client = -1
+
+    # -- set-up ------------------------------------------------------------------------------
+    def __enter__(self) -> "SimWorld":
+        p, cfg = self.p, self.cfg
+        if cfg.gui:
+            if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+                raise UsageError("backend.params.gui is true but there is no display ($DISPLAY is unset); "
+                                 "set gui: false to simulate headless")
+            self.client = p.connect(p.GUI)
+        else:
+            self.client = p.connect(p.DIRECT)
+        if self.client < 0:
+            raise PluginError("PyBullet could not start a physics server")
+        try:
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
+
+    def close(self) -> None:
+        if self.client >= 0:
+            try:
+                self.p.disconnect(physicsClientId=self.client)
+            except Exception:  # already gone (GUI window closed by the user)
+                pass
+            self.client = -1
+
+    def _build(self) -> None:
+        p, cfg, c = self.p, self.cfg, self.client
+        p.setTimeStep(cfg.physics_dt, physicsClientId=c)
+        p.setGravity(0.0, 0.0, -9.81 if cfg.gravity else 0.0, physicsClientId=c)
+        text = prepared_urdf(cfg.side, cfg.pen_length, cfg.pen_radius)
+        with tempfile.TemporaryDirectory(prefix="ergoframe-baxter-sim-") as tmp:
+            path = Path(tmp) / "baxter_pen.urdf"
+            path.write_text(text)
+            with _quiet_stdout():
+                self.robot = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+        names = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
+                 for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
+        links = {p.getJointInfo(self.robot, j, physicsClientId=c)[12].decode(): j for j in names.values()}
+        self.arm = [names[f"{cfg.side}_{j}"] for j in JOINTS]
+        self.pen_link = links[PEN_LINK]
+        self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] for j in self.arm]
+        # Every other movable joint (other arm, head, fingers) holds where it is.
+        self.others = [j for j in names.values() if p.getJointInfo(self.robot, j, physicsClientId=c)[2]
+                       in (p.JOINT_REVOLUTE, p.JOINT_PRISMATIC) and j not in self.arm]
+        for j in self.others:
+            p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=0.0, positionGain=1.0,
+                                    force=200.0, physicsClientId=c)
+        # The joint damping of the URDF is the real arm's; the motors are a servo loop, so
+        # PyBullet's default extra damping is off.
+        for j in self.arm:
+            p.changeDynamics(self.robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        p.changeDynamics(self.robot, self.pen_link, contactStiffness=cfg.tip_stiffness,
+                         contactDamping=cfg.tip_damping, lateralFriction=0.2, physicsClientId=c)
+        self._make_board()
+
+    def _make_board(self) -> None:
+        p, cfg, c = self.p, self.cfg, self.client
+        T = self.plan_board.T
+        Lx, Ly = self.plan_board.size
+        R = T[:3, :3]
+        n = T[:3, 2]
+        # The simulated surface: press_depth in front of the planned plane (toward the robot).
+        self.surface_offset = cfg.press_depth
+        centre = T[:3, 3] + R @ np.array([Lx / 2, Ly / 2, 0.0]) + n * (cfg.press_depth - cfg.board_thickness / 2)
+        half = [Lx / 2 + cfg.board_margin, Ly / 2 + cfg.board_margin, cfg.board_thickness / 2]
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=[0.97, 0.97, 0.97, 1], physicsClientId=c)
+        quat = _quat_from_matrix(R)
+        self.board = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                       basePosition=centre.tolist(), baseOrientation=quat, physicsClientId=c)
+        p.changeDynamics(self.board, -1, lateralFriction=0.2, physicsClientId=c)
+
+    # -- running -----------------------------------------------------------------------------
+    def reset_arm(self, q: np.ndarray) -> None:
+        for j, v in zip(self.arm, q):
+            self.p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=self.client)
+        self.command(q, np.zeros(7))
+
+    def command(self, q: np.ndarray, qd: np.ndarray) -> None:
+        cfg = self.cfg
+        self.p.setJointMotorControlArray(
+            self.robot, self.arm, self.p.POSITION_CONTROL, targetPositions=list(map(float, q)),
+            targetVelocities=list(map(float, qd)), positionGains=[cfg.position_gain] * 7,
+            velocityGains=[cfg.velocity_gain] * 7, forces=self.max_force, physicsClientId=self.client)
+
+    def step(self) -> None:
+        self.p.stepSimulation(physicsClientId=self.client)
+
+    def joints(self) -> tuple[np.ndarray, np.ndarray]:
+        st = self.p.getJointStates(self.robot, self.arm, physicsClientId=self.client)
+        return np.array([s[0] for s in st]), np.array([s[1] for s in st])
+
+    def tip(self) -> np.ndarray:
+        """The pen tip in the base frame (the pen link's frame is the gripper's)."""
+        ls = self.p.getLinkState(self.robot, self.pen_link, computeForwardKinematics=True,
+                                 physicsClientId=self.client)
+        pos, quat = np.array(ls[4]), ls[5]
+        R = np.array(self.p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        return pos + R[:, 2] * self.cfg.pen_length
+
+    def contacts(self) -> tuple[float, list[int]]:
+        """(normal force of the pen on the board, N; other robot links touching the board)."""
+        pts = self.p.getContactPoints(self.robot, self.board, physicsClientId=self.client)
+        force, others = 0.0, set()
+        for pt in pts:
+            if pt[3] == self.pen_link:
+                force += pt[9]
+            else:
+                others.add(pt[3])
+        return force, sorted(others)
+
+    def link_name(self, link: int) -> str:
+        return self.p.getJointInfo(self.robot, link, physicsClientId=self.client)[12].decode()
+
+    # -- camera ------------------------------------------------------------------------------
+    def matrices(self, eye, target, up, fov: float, width: int, height: int):
+        p = self.p
+        view = p.computeViewMatrix(list(eye), list(target), list(up), physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(fov, width / height, 0.05, 6.0, physicsClientId=self.client)
+        return view, proj
+
+    def render(self, width: int, height: int, view, proj) -> tuple[np.ndarray, np.ndarray]:
+        """(RGB uint8 image, segmentation mask of body ids) with the headless TinyRenderer."""
+        p = self.p
+        _, _, rgba, _, seg = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER,
+                                              lightDirection=[-0.6, 0.3, 1.0], shadow=0,
+                                              physicsClientId=self.client)
+        rgb = np.asarray(rgba, np.uint8).reshape(height, width, 4)[..., :3]
+        return rgb.copy(), np.asarray(seg).reshape(height, width)
+
+
+def project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarray:
+    """Pixel coordinates (u right, v down) of base-frame points under PyBullet's matrices."""
+    V = np.asarray(view, float).reshape(4, 4).T  # PyBullet's matrices are column-major
+    P = np.asarray(proj, float).reshape(4, 4).T
+    X = np.c_[np.atleast_2d(points), np.ones(len(np.atleast_2d(points)))]
+    clip = (P @ V @ X.T).T
+    ndc = clip[:, :3] / clip[:, 3:4]
+    return np.c_[(ndc[:, 0] + 1) * 0.5 * width, (1 - ndc[:, 1]) * 0.5 * height]
+
+
+def _quat_from_matrix(R: np.ndarray) -> list[float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method, the largest pivot)."""
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = [0.0, 0.0, 0.0, (R[k, j] - R[j, k]) / s]
+        q[i] = 0.25 * s
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+    return [float(v) for v in q]

@@ -1,0 +1,52 @@
+# Baxter's right arm drawing the portrait on a vertical 0.4 × 0.3 m board in a PyBullet
+# simulation (DESIGN.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
+# position-controlled joints at 300 Hz physics; ink is left where the simulated tip touches
+# the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
+# usual run files. Every parameter is described in BaxterSimParams (baxter_sim/backend.py).
+name: baxter_sim
+description: Rethink Baxter in a PyBullet simulation drawing with a marker on a board (ink.png, camera.png).
+backend:
+  name: baxter_sim
+  params:
+    # -- the same arm and board as robots/baxter.yaml -------------------------------------
+    arm: right
+    board:                      # base frame, metres
+      center: [0.82, -0.70, 0.25]
+      normal: [-1.0, 0.0, 0.0]  # out of the board, toward the robot
+      up: [0.0, 0.0, 1.0]
+    pen_length: 0.12            # marker tip past right_gripper along its z, m
+    pen_lift: 0.03
+    pen_speed: 0.05
+    max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²
+    max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]  # rad/s³
+    control_rate: 100           # Hz
+    lookahead: 0.05
+    smoothing: 0.01
+    max_joint_step: 0.2
+    start_posture: [-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17]
+    # -- the simulation ----------------------------------------------------------------
+    gui: false                  # true opens PyBullet's window (needs a display), real-time pace
+    physics_substeps: 3         # 300 Hz physics
+    position_gain: 1.0          # PyBullet's default gains lag ~10 mm; 1.0 tracks to ~0.1 mm
+    velocity_gain: 1.0
+    ink_reach: 0.001            # ink where the tip is within 1 mm of the board
+    press_depth: 0.0005         # board surface 0.5 mm in front of the planned plane
+    tip_stiffness: 4000.0       # felt tip, N/m: 0.5 mm press ≈ 2 N
+    tip_damping: 90.0
+    max_contact_force: 10.0     # N: larger forces are reported as warnings
+    max_off_board: 0.03         # warn if the pen is off the board for > 3 % of the drawing
+    frames: 0                   # > 0 writes animation.gif with that many frames
+    camera: {eye: [0.15, -1.3, 0.75], target: [0.72, -0.62, 0.22], fov: 45, width: 640, height: 480}  # over the right shoulder
+canvas: {width: 0.4, height: 0.3}
+pen: {width: 0.0015}            # 1.5 mm fine whiteboard marker
+draw:
+  controller: cfec
+  dynamics: single_integrator
+  duration: 180
+  dt: 0.005
+  coefficients: 50
+  sample: portrait
+  contrast: auto
+  seed: 0
+dynamics:
+  single_integrator: {max_speed: 0.2}    # m/s: 36 m of line in 180 s, ink coverage ≈ 0.45

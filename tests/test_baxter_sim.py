@@ -1,0 +1,229 @@
+"""The baxter_sim backend with the real PyBullet, Pinocchio and Ruckig: the pen body, the ink
+the simulated tip leaves, camera and animation, the summary's figures, and its failures."""
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from ergoframe.basis import Basis
+from ergoframe.draw import draw
+from ergoframe.errors import PlanningError, PluginError, ProfileError, UsageError
+from ergoframe.rundir import read_csv
+from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.baxter.kinematics import urdf_path
+from ergoframe_plugins.backends.baxter_sim import BaxterSimBackend, SimWarning
+from ergoframe_plugins.backends.baxter_sim import backend as sim_backend
+from ergoframe_plugins.backends.baxter_sim.ink import InkGrid, ink_likeness
+from ergoframe_plugins.backends.baxter_sim.world import SimWorld, WorldConfig, prepared_urdf
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = ROOT / "robots" / "baxter_sim.yaml"
+SIZE = (0.4, 0.3)
+
+
+def profile_with(tmp: Path, name: str = "sim.yaml", **params) -> Path:
+    data = yaml.safe_load(PROFILE.read_text())
+    data["backend"]["params"].update(params)
+    path = tmp / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One short simulated drawing of the letter N, with an animation."""
+    tmp = tmp_path_factory.mktemp("baxter_sim")
+    prof = profile_with(tmp, frames=6)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = draw(prof, text="N", duration=8.0, coefficients=20, out=tmp / "run")
+    return res, [w for w in caught if issubclass(w.category, SimWarning)]
+
+
+def test_a_simulated_drawing_writes_ink_camera_and_animation(run, check_run):
+    res, sim_warnings = run
+    s = res.summary
+    for name in ("ink.png", "camera.png", "animation.gif", "joints.csv", "trajectory.csv", "report.png"):
+        assert (res.out / name).is_file(), name
+    from PIL import Image
+
+    with Image.open(res.out / "animation.gif") as gif:
+        assert gif.n_frames == 6
+    assert s["frames"] == 6
+    # The core's metric is the simulated robot's path and recomputes from the files.
+    got = check_run(res.out)
+    assert abs(got["metric_recomputed"] - s["metric_final"]) <= 0.03 * s["metric_final"]
+    assert s["warnings"] == [] and sim_warnings == []
+
+
+def test_the_simulated_arm_tracks_the_plan_and_keeps_the_pen_on_the_board(run):
+    s = run[0].summary
+    assert s["physics_rate"] >= 240
+    assert s["sim_tracking_rms_mm"] < 1.0 and s["sim_tracking_max_mm"] < 5.0
+    assert s["servo_error_max_mm"] < 1.0  # PyBullet's servo against the commanded joints
+    assert s["pen_on_board_share"] > 0.97
+    # The felt tip is pressed in by about press_depth: a few newtons, below the limit.
+    assert 0.5 < s["contact_force_mean_drawing_n"] < s["contact_force_max_n"] < s["contact_force_limit_n"]
+    lo, hi = s["tip_height_mm"]["min"], s["tip_height_mm"]["max"]
+    assert -1.5 < lo <= hi < 1.0
+    assert s["sim_seconds"] > s["duration"] and s["real_time_factor"] > 1.0
+    assert s["wall_seconds"] > 0 and np.isclose(s["real_time_factor"], s["sim_seconds"] / s["wall_seconds"])
+
+
+def test_the_ink_is_where_the_simulated_tip_was(run):
+    res, _ = run
+    s = res.summary
+    ink = cv2.imread(str(res.out / "ink.png"), cv2.IMREAD_GRAYSCALE)
+    tr = read_csv(res.out / "trajectory.csv")
+    H, W = ink.shape
+    assert W == round(2 * SIZE[0] / s["pen_width"])  # drawing.png's resolution
+    # Distance of every inked pixel to the simulated path while drawing.
+    path = np.full((H, W), 255, np.uint8)
+    pts = np.stack([tr["x"] * W / SIZE[0], H - tr["y"] * W / SIZE[0]], 1)
+    cv2.polylines(path, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, 0, 1)
+    dist = cv2.distanceTransform((path > 0).astype(np.uint8), cv2.DIST_L2, 3)
+    inked = ink < 128
+    assert inked.mean() > 0.02
+    assert np.percentile(dist[inked], 99.5) < 3.0  # within the pen's half-width (+ the tip's touch-down dot)
+    # ...and the path is inked along its length (the pen stayed on the board).
+    on_path = path == 0
+    assert (ink[on_path] < 128).mean() > 0.97
+    # The ink's metric, taken as a density, recomputes from ink.png and target.png.
+    target = 1.0 - cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    b = Basis(s["coefficients"], SIZE)
+    eps = b.metric(b.phi_k(1.0 - ink / 255.0), b.phi_k(target))
+    assert abs(eps - s["ink_metric"]) <= 0.03 * s["ink_metric"]
+    assert 0.3 < s["ink_likeness"] <= 1.0
+    assert abs(ink_likeness(1.0 - ink / 255.0, target) - s["ink_likeness"]) < 0.02
+
+
+def test_the_camera_image_shows_the_ink_on_the_board(run):
+    res, _ = run
+    cam = cv2.imread(str(res.out / "camera.png"))
+    assert cam.shape == (480, 640, 3)
+    b, g, r = (cam[..., i].astype(int) for i in range(3))
+    ink_px = (b > r + 25) & (b < 140) & (r < 80)  # the marker's dark blue
+    assert 300 < ink_px.sum() < 0.3 * ink_px.size
+    robot_px = (r > b + 40) & (r > g + 40)  # Baxter's red
+    assert robot_px.mean() > 0.02
+
+
+def test_the_joint_log_has_commanded_and_simulated_joints(run):
+    res, _ = run
+    cols = read_csv(res.out / "joints.csv")
+    assert {"right_s0", "right_s0_sim", "tip_height", "servo_error"} <= set(cols)
+    err = np.abs(cols["right_e1"] - cols["right_e1_sim"]).max()
+    assert 0 < err < 0.01
+
+
+def test_a_pen_that_misses_the_board_is_reported(tmp_path):
+    """The board 3 mm further away than planned: no ink, warnings in summary.json and Python."""
+    prof = profile_with(tmp_path, press_depth=-0.003)
+    with pytest.warns(SimWarning, match=r"off the board for 100\.0% of the drawing"):
+        res = draw(prof, text="N", duration=3.0, coefficients=10, out=tmp_path / "run")
+    s = json.loads((res.out / "summary.json").read_text())
+    assert s["pen_on_board_share"] == 0.0 and s["ink_metric"] is None
+    assert any("off the board" in w for w in s["warnings"])
+    assert any("no ink" in w for w in s["warnings"])
+    assert (cv2.imread(str(res.out / "ink.png"), cv2.IMREAD_GRAYSCALE) == 255).all()
+
+
+def test_contact_forces_above_the_limit_are_reported(tmp_path):
+    prof = profile_with(tmp_path, max_contact_force=0.5)
+    with pytest.warns(SimWarning, match=r"exceeds max_contact_force = 0\.5 N"):
+        res = draw(prof, text="N", duration=3.0, coefficients=10, out=tmp_path / "run")
+    s = res.summary
+    assert s["contact_force_over_limit"] and s["contact_force_max_n"] > 0.5
+    assert any("max_contact_force" in w for w in s["warnings"])
+
+
+def test_an_unreachable_board_fails_in_planning_before_the_simulation(tmp_path, monkeypatch):
+    entered = []
+
+    class Spy(SimWorld):
+        def __enter__(self):
+            entered.append(True)
+            return super().__enter__()
+
+    monkeypatch.setattr(sim_backend, "SimWorld", Spy)
+    prof = profile_with(tmp_path, board={"center": [1.6, -0.7, 0.25], "normal": [-1, 0, 0], "up": [0, 0, 1]})
+    with pytest.raises(PlanningError, match="out of reach of the arm"):
+        draw(prof, text="N", duration=2.0, coefficients=10, out=tmp_path / "run")
+    assert entered == [] and not (tmp_path / "run").exists()
+
+
+def test_bad_simulation_parameters_are_one_line_errors(tmp_path, run_cli):
+    prof = profile_with(tmp_path, physics_substeps=2)
+    code, out, err = run_cli("draw", "--robot", prof, "--text", "N", "--duration", "1", "--out", tmp_path / "r")
+    assert code != 0 and "Traceback" not in err
+    assert "physics rate" in err and "200 Hz is below 240 Hz" in err and "physics_substeps ≥ 3" in err
+    assert len(err.strip().splitlines()) == 1
+    with pytest.raises(ProfileError, match="transport"):
+        BaxterSimBackend(_where="backend.params", transport={"name": "file"})
+    with pytest.raises(ProfileError, match="frames"):
+        BaxterSimBackend(_where="backend.params", frames=-1)
+
+
+def test_gui_without_a_display_is_a_usage_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    pipe = BaxterPipeline(BaxterParams())
+    be = BaxterSimBackend(gui=True)
+    with pytest.raises(UsageError, match=r"gui is true but there is no display"):
+        with SimWorld(be.world_config(0.0015), pipe.board(SIZE)):
+            pass
+
+
+def test_pybullet_and_pinocchio_agree_and_the_pen_reaches_past_the_fingers():
+    pipe = BaxterPipeline(BaxterParams())
+    be = BaxterSimBackend()
+    rng = np.random.default_rng(0)
+    lo, hi = pipe.limits.lower, pipe.limits.upper
+    with SimWorld(be.world_config(0.0015), pipe.board(SIZE)) as w:
+        for _ in range(5):
+            q = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+            w.reset_arm(q)
+            tip, _ = pipe.arm.fk(q)
+            assert np.linalg.norm(w.tip() - tip) < 1e-6
+        # The fingers' collision boxes end well behind the pen tip along the pen axis.
+        w.reset_arm(np.array(pipe.p.start_posture))
+        p, c = w.p, w.client
+        tip, axis = pipe.arm.fk(np.array(pipe.p.start_posture))
+        names = {p.getJointInfo(w.robot, j, physicsClientId=c)[12].decode(): j
+                 for j in range(p.getNumJoints(w.robot, physicsClientId=c))}
+        for finger in ("r_gripper_l_finger_tip", "r_gripper_r_finger_tip"):
+            lo_, hi_ = (np.array(v) for v in p.getAABB(w.robot, names[finger], physicsClientId=c))
+            corners = np.array([[x, y, z] for x in (lo_[0], hi_[0]) for y in (lo_[1], hi_[1]) for z in (lo_[2], hi_[2])])
+            assert ((tip - corners) @ axis).min() > 0.05
+
+
+def test_a_missing_urdf_or_mesh_names_the_path_and_the_package(tmp_path):
+    urdf, share = urdf_path()
+    with pytest.raises(PluginError, match=r"no Baxter URDF at .*nothing\.urdf: install example-robot-data"):
+        prepared_urdf("right", 0.12, 0.001, tmp_path / "nothing.urdf", share)
+    copy = tmp_path / "baxter.urdf"
+    shutil.copy(urdf, copy)
+    with pytest.raises(PluginError, match=r"names the mesh .*\.DAE, which does not exist: reinstall example-robot-data"):
+        prepared_urdf("right", 0.12, 0.001, copy, tmp_path)
+
+
+def test_ink_is_deposited_only_where_the_tip_touches():
+    ink = InkGrid(SIZE, 0.002)
+    xs = np.linspace(0.05, 0.35, 300)
+    for x in xs:
+        ink.add((x, 0.15), on=x < 0.2)
+    img = ink.flush()
+    col = lambda x: int(x / SIZE[0] * ink.W)  # noqa: E731
+    row = ink.H // 2
+    assert img[row, col(0.1)] < 64 and img[row, col(0.3)] == 255
+    assert ink.steps_on == int((xs < 0.2).sum())
+    # Line width is the pen's: about 2 mm = 2.5 px at this resolution.
+    dark = (img[:, col(0.1)] < 128).sum()
+    assert 2 <= dark <= 4
