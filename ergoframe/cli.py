@@ -58,6 +58,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--contrast", choices=("auto", "none", "clahe"),
                    help="contrast step before φ ∝ 1 − I (default auto: background level becomes white)")
     d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
+    d.add_argument("--backend-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one of the profile's backend.params (YAML value), repeatable")
+    d.add_argument("--gui", action="store_true", help="simulation backends: show the GUI "
+                   "(= --backend-param gui=true; needs a display)")
+    d.add_argument("--frames", type=_int("--frames"), metavar="N",
+                   help="simulation backends: also write an N-frame animation (= --backend-param frames=N)")
     d.add_argument("--out", metavar="DIR", help="run directory (default ergoframe-runs/<time>-…)")
     d.add_argument("--quiet", "-q", action="store_true", help="no progress bar, print only the run directory")
 
@@ -102,6 +108,27 @@ def _progress(quiet: bool):
     return update, bar
 
 
+def _backend_params(a) -> dict:
+    import yaml
+
+    from .errors import UsageError
+
+    out = {}
+    for item in a.backend_param:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--backend-param: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise UsageError(f"--backend-param {key}: {value!r} is not a YAML value") from None
+    if a.gui:
+        out["gui"] = True
+    if a.frames is not None:
+        out["frames"] = a.frames
+    return out
+
+
 def cmd_draw(a) -> int:
     from .draw import draw
 
@@ -109,7 +136,8 @@ def cmd_draw(a) -> int:
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
-                   contrast=a.contrast, seed=a.seed, out=a.out, progress=update)
+                   contrast=a.contrast, seed=a.seed, backend_params=_backend_params(a), out=a.out,
+                   progress=update)
     finally:
         if bar is not None:
             bar.close()

@@ -126,10 +126,12 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         out: str | Path | None = None,
+         backend_params: dict | None = None, out: str | Path | None = None,
          progress: Callable[[float], None] | None = None) -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went."""
     profile = load_profile(robot)
+    if backend_params:  # command-line overrides of the profile's backend.params
+        profile.backend.params = {**profile.backend.params, **backend_params}
     s = _settings(profile, duration, dt, coefficients, controller, dynamics, seed)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
