@@ -72,6 +72,38 @@ def main() -> None:
     print(f"  at 1 kHz: time_scale {motion.info['time_scale']:.3f}, tracking max {ev['tracking_max_mm']:.3f} mm, "
           f"limit usage {ev['limit_usage']}")
 
+    # Motion quality on the profile's own plans (CFEC portrait, PTO), at 100 Hz and 1 kHz.
+    for tag, kw in (("portrait (cfec)", {}), ("pto, dt 0.01", {"controller": "pto", "dt": 0.01})):
+        tp, xyp = profile_plan(**kw)
+        for rate in (100.0, 1000.0):
+            p = BaxterPipeline(BaxterParams(control_rate=rate))
+            t0 = time.perf_counter()
+            m = p.solve(tp, xyp, (0.4, 0.3))
+            solve_s = time.perf_counter() - t0
+            r = p.stream(m)
+            e = p.evaluate(r, m, tp, xyp)
+            use = ", ".join(f"{k} {v:.2f}" for k, v in e["limit_usage"].items())
+            print(f"{tag} at {rate:g} Hz: time_scale {m.info['time_scale']:.3f} (slowed {m.info['slowed_fraction']:.0%}), "
+                  f"tracking rms {e['tracking_rms_mm']:.3f} / max {e['tracking_max_mm']:.3f} mm "
+                  f"(smoothing alone {m.info['smoothing_max_mm']:.2f} mm point-wise), pen height max "
+                  f"{e['pen_height_max_mm']:.3f} mm, limit usage {use}, solve {solve_s:.2f} s")
+
+
+def profile_plan(**kw):
+    """The pen path robots/baxter.yaml plans (60 s portrait), executed on the ideal canvas."""
+    import tempfile, yaml
+    from pathlib import Path
+    from ergoframe.rundir import read_csv
+
+    root = Path(__file__).resolve().parents[1]
+    prof = yaml.safe_load((root / "robots/baxter.yaml").read_text())
+    prof["name"], prof["backend"] = "baxter_plan", {"name": "canvas"}
+    d = Path(tempfile.mkdtemp())
+    (d / "p.yaml").write_text(yaml.safe_dump(prof))
+    res = draw(d / "p.yaml", out=d / "run", **kw)
+    tr = read_csv(res.out / "trajectory.csv")
+    return tr["t"], np.c_[tr["x"], tr["y"]]
+
 
 if __name__ == "__main__":
     main()

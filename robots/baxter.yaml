@@ -20,7 +20,7 @@ backend:
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²
     max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]  # rad/s³
     control_rate: 100           # Hz
-    lookahead: 0.05             # s
+    lookahead: 0.02             # s: the reference is jerk-limited, so a short look-ahead tracks best
     smoothing: 0.01             # s: removes the first-order controller's chatter
     max_joint_step: 0.2         # rad between neighbouring path samples
     start_posture: [-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17]  # pen 15 cm before the board centre

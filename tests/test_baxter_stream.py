@@ -98,6 +98,36 @@ def test_time_is_stretched_where_the_path_exceeds_the_limits(pipe):
     assert pipe.evaluate(res, motion, t, xy)["tracking_max_mm"] < 1.0
 
 
+def test_time_scaling_does_not_depend_on_the_control_rate(pipe):
+    t, xy = lissajous(duration=1.5)
+    fast = BaxterPipeline(BaxterParams(control_rate=1000.0))
+    slow_m, fast_m = pipe.solve(t, xy, SIZE), fast.solve(t, xy, SIZE)
+    assert fast_m.info["time_scale"] == pytest.approx(slow_m.info["time_scale"], rel=0.01)
+    for name in ("approach", "pen_down", "draw", "pen_up", "return"):
+        assert fast_m.info["phase_seconds"][name] == pytest.approx(slow_m.info["phase_seconds"][name], abs=0.011)
+    res = fast.stream(fast_m)
+    check_limits(fast, res.q, res.qd, res.qdd, res.jerk)
+    assert fast.evaluate(res, fast_m, t, xy)["tracking_max_mm"] < 1.0
+
+
+def test_the_reference_is_jerk_limited_and_starts_each_segment_gently(pipe):
+    # The timing (TOPP-RA, then a sliding average) leaves the reference inside the limits
+    # with room for Ruckig, with a continuous acceleration, at every rate.
+    t, xy = lissajous(duration=1.5)
+    fast = BaxterPipeline(BaxterParams(control_rate=1000.0))
+    motion = fast.solve(t, xy, SIZE)
+    lim = fast.limits
+    for seg in motion.segments:
+        if len(seg) < 3:
+            continue
+        assert (np.abs(seg.qd) <= 0.95 * lim.velocity).all(), seg.phase
+        assert (np.abs(seg.qdd) <= 0.9 * lim.acceleration + 1e-9).all(), seg.phase
+        jerk = np.diff(seg.qdd, axis=0) / fast.dt
+        assert (np.abs(jerk) <= 0.9 * lim.jerk).all(), (seg.phase, np.abs(jerk / lim.jerk).max())
+        # S-curve from rest: the first command steps the acceleration by at most a jerk tick.
+        assert np.abs(seg.qdd[1]).max() <= 0.9 * lim.jerk.max() * fast.dt
+
+
 def _udp_sink():
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

@@ -77,7 +77,7 @@ class BaxterParams(BaseModel):
     max_acceleration: list[float] = Field([4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0], description="7 rad/s²")
     max_jerk: list[float] = Field([150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0], description="7 rad/s³")
     control_rate: float = Field(100.0, ge=5.0, le=1000.0, description="command rate, Hz (Baxter needs > 5)")
-    lookahead: float = Field(0.05, ge=0.0, le=1.0, description="how far ahead Ruckig's target lies, s")
+    lookahead: float = Field(0.02, ge=0.0, le=1.0, description="how far ahead Ruckig's target lies, s")
     smoothing: float = Field(0.01, ge=0.0, le=0.2, description="σ of the Gaussian that removes chatter, s")
     max_joint_step: float = Field(0.2, gt=0, description="largest joint change between path samples, rad")
     start_posture: Vec7 = Field((-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17),

@@ -1,10 +1,11 @@
 """The full arm motion, solved before anything moves: approach, pen down, drawing, pen up, return.
 
 Every segment is a joint path sampled along a path parameter ``s`` (for the drawing: canvas
-time) and time-parametrised under the joint limits with one routine, :func:`parametrize`:
-the drawing keeps its canvas timing (ds/dt = 1) wherever the limits allow and is slowed
-locally where they do not; every segment starts and ends at rest. The result is a
-reference at the control rate that the Ruckig stream follows.
+time) and time-parametrised under the joint limits with one routine, :func:`parametrize`
+(time-optimal TOPP-RA, then a sliding average that makes it jerk-limited): the drawing
+keeps its canvas timing (ds/dt = 1) wherever the limits allow and is slowed locally where
+they do not; every segment starts and ends at rest with an S-curve. The timing does not
+depend on the control rate; sampled at that rate it is the reference Ruckig follows.
 """
 from __future__ import annotations
 
@@ -16,15 +17,9 @@ from ergoframe.errors import PlanningError
 
 from .kinematics import ArmModel, IKFailure
 
-__all__ = ["Board", "Limits", "Segment", "Motion", "parametrize", "plan_motion", "pen_lift_segment", "smooth_path"]
+__all__ = ["Board", "Limits", "Segment", "Motion", "TimeLaw", "parametrize", "plan_motion", "pen_lift_segment", "smooth_path"]
 
 PHASES = ("approach", "pen_down", "draw", "pen_up", "return", "stop", "lift")
-# Share of the limits the reference may use: the rest is Ruckig's room to absorb the
-# reference's jerk without reaching a limit.
-REF_MARGIN = 0.8
-SMOOTH_S = 0.1  # seconds of path parameter over which the speed profile is smoothed
-MAX_REPAIRS = 12
-JERK_ALLOWANCE = 1.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +91,7 @@ class Segment:
     s: np.ndarray
     sigma_min: float = 1.0
     pen_down: bool = False
+    law: "TimeLaw | None" = field(default=None, repr=False)  # the rate-independent timing
 
     def __len__(self) -> int:
         return len(self.q)
@@ -126,42 +122,143 @@ class Motion:
 
 
 # -- time parametrisation -----------------------------------------------------------------
-def _moving(a: np.ndarray, w: int, how: str) -> np.ndarray:
-    if w <= 1:
-        return a
-    pad = np.pad(a, (w // 2, w - 1 - w // 2), mode="edge")
-    win = np.lib.stride_tricks.sliding_window_view(pad, w)
-    return win.min(axis=1) if how == "min" else win.mean(axis=1)
+# Shares of the limits. The time-optimal profile (TOPP-RA) uses V_SHARE / A_SHARE of the
+# velocity and acceleration limits and J_SHARE of the jerk limit for the path's own jerk
+# (d³q/ds³ ṡ³); the smoothed reference must stay within CHECK_SHARE of every limit, which
+# leaves Ruckig room to track it without touching a limit.
+V_SHARE, A_SHARE, J_SHARE = 0.9, 0.7, 0.5
+CHECK_SHARE = (0.95, 0.9, 0.85)  # velocity, acceleration, jerk
+CHECK_STEP = 1e-3  # s: the reference is checked on this grid, whatever the control rate
+MAX_REPAIRS = 15
 
 
-def _rest_to_rest(bound: np.ndarray, h: float, acc: float) -> np.ndarray:
-    """Largest ds/dt ≤ bound with |d²s/dt²| ≤ acc, zero at both ends (forward-backward)."""
-    v = np.minimum(bound, np.inf)
-    v[0] = v[-1] = 0.0
-    for i in range(1, len(v)):
-        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2.0 * acc * h))
-    for i in range(len(v) - 2, -1, -1):
-        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * acc * h))
-    return v
+def _toppra():
+    try:
+        import toppra
+        import toppra.algorithm
+        import toppra.constraint
+    except ImportError as exc:
+        raise PlanningError(f"the baxter backend needs toppra (pip install toppra): {exc}") from None
+    return toppra
 
 
-def _hermite(x: np.ndarray, xk: np.ndarray, yk: np.ndarray, dk: np.ndarray) -> np.ndarray:
-    """Cubic Hermite interpolation of yk (slopes dk) at x; yk may be (n,) or (n, d)."""
-    i = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, len(xk) - 2)
-    hseg = xk[i + 1] - xk[i]
-    u = (x - xk[i]) / hseg
-    h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
-    h01, h11 = -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
-    if yk.ndim == 2:
-        h00, h10, h01, h11, hseg = (a[:, None] for a in (h00, h10, h01, h11, hseg))
-    return h00 * yk[i] + h10 * hseg * dk[i] + h01 * yk[i + 1] + h11 * hseg * dk[i + 1]
+class TimeLaw:
+    """A joint path q(s) (C² cubic spline through the knots) and its timing s(t).
+
+    s(t) is the time-optimal TOPP-RA profile under the velocity/acceleration limits and a
+    per-knot speed cap, then averaged over a sliding window of ``width`` seconds: that
+    turns its piecewise-constant s̈ into a continuous one (bounded jerk) and starts and ends
+    every segment with an S-curve from rest. Everything is analytic in t, so the
+    reference does not depend on the rate it is sampled at.
+    """
+
+    def __init__(self, Q: np.ndarray, h: float, limits: Limits, max_rate: float = 1.0):
+        self.tp = _toppra()
+        self.Q = Q
+        self.s_k = np.arange(len(Q)) * h
+        self.limits = limits
+        self.path = self.tp.SplineInterpolator(self.s_k, Q)
+        spl = self.path.cspl
+        # d³q/ds³ is constant per spline interval: take the larger side at each knot.
+        j3 = np.abs(6.0 * spl.c[0])
+        j3k = np.maximum(np.vstack([j3[:1], j3]), np.vstack([j3, j3[-1:]]))
+        with np.errstate(divide="ignore"):
+            sd_j = np.min(np.cbrt(J_SHARE * limits.jerk / j3k), axis=1)
+        self.cap = np.minimum(max_rate, sd_j) ** 2  # bound on x = ṡ² per knot
+        # Window: the jerk the averaging adds, q' Δs̈ / width, stays within half the limit.
+        self.width = float(np.max(2.0 * A_SHARE * limits.acceleration / (0.5 * limits.jerk)))
+        self._solve()
+
+    def _solve(self) -> None:
+        tp, lim = self.tp, self.limits
+        cap = self.cap
+
+        class _Cap(tp.constraint.JointVelocityConstraint):
+            def compute_constraint_params(self, path, gridpoints):
+                out = list(super().compute_constraint_params(path, gridpoints))
+                out[-1][:, 1] = np.minimum(out[-1][:, 1], cap)
+                return tuple(out)
+
+        cons = [_Cap(V_SHARE * lim.velocity), tp.constraint.JointAccelerationConstraint(A_SHARE * lim.acceleration)]
+        algo = tp.algorithm.TOPPRA(cons, self.path, gridpoints=self.s_k, parametrizer="ParametrizeConstAccel")
+        _, sd, _ = algo.compute_parameterization(0.0, 0.0)
+        if sd is None or not np.all(np.isfinite(sd)):
+            raise PlanningError("no timing within the joint limits exists for this path")
+        sd = np.maximum(sd, 0.0)
+        sd[0] = sd[-1] = 0.0
+        ds = np.diff(self.s_k)
+        dtau = 2.0 * ds / np.maximum(sd[:-1] + sd[1:], 1e-12)
+        self.sd = sd
+        self.u = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)  # s̈, constant per interval
+        self.tau = np.concatenate([[0.0], np.cumsum(dtau)])
+        # ∫ s dt at the knots, for the window average.
+        seg = self.s_k[:-1] * dtau + sd[:-1] * dtau ** 2 / 2 + self.u * dtau ** 3 / 6
+        self.cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.duration = float(self.tau[-1] + self.width)
+
+    def _raw(self, t: np.ndarray):
+        """TOPP-RA's s, ṡ, s̈ and ∫s at times t (at rest before 0 and after the end)."""
+        tau, n = self.tau, len(self.tau)
+        tc = np.clip(t, 0.0, tau[-1])
+        i = np.clip(np.searchsorted(tau, tc, side="right") - 1, 0, n - 2)
+        d = tc - tau[i]
+        s0, v0, a = self.s_k[i], self.sd[i], self.u[i]
+        s = s0 + v0 * d + 0.5 * a * d ** 2
+        v = v0 + a * d
+        integ = self.cum[i] + s0 * d + v0 * d ** 2 / 2 + a * d ** 3 / 6 + self.s_k[-1] * np.maximum(t - tau[-1], 0.0)
+        inside = (t > 0.0) & (t < tau[-1])
+        return s, np.where(inside, v, 0.0), np.where(inside, a, 0.0), integ
+
+    def state(self, t: np.ndarray):
+        """The smoothed timing at times t ∈ [0, duration]: s, ṡ, s̈, s⃛."""
+        w = self.width
+        t = np.asarray(t, float) - 0.5 * w
+        sa, va, aa, ia = self._raw(t + 0.5 * w)
+        sb, vb, ab, ib = self._raw(t - 0.5 * w)
+        return (ia - ib) / w, (sa - sb) / w, (va - vb) / w, (aa - ab) / w
+
+    def joints(self, t: np.ndarray):
+        """s, q, q̇, q̈ and the jerk at times t."""
+        s, sd, sdd, sddd = self.state(t)
+        s = np.clip(s, 0.0, self.s_k[-1])
+        spl = self.path.cspl
+        q, d1, d2, d3 = spl(s), spl(s, 1), spl(s, 2), spl(s, 3)
+        qd = d1 * sd[:, None]
+        qdd = d2 * sd[:, None] ** 2 + d1 * sdd[:, None]
+        jerk = d3 * sd[:, None] ** 3 + 3 * d2 * (sd * sdd)[:, None] + d1 * sddd[:, None]
+        return s, q, qd, qdd, jerk
+
+    def check(self):
+        """Check-grid times and each sample's largest use of CHECK_SHARE of a limit."""
+        tc = np.append(np.arange(0.0, self.duration, CHECK_STEP), self.duration)
+        _, _, qd, qdd, jerk = self.joints(tc)
+        lim = self.limits
+        r = np.max(np.maximum.reduce([np.abs(qd) / (CHECK_SHARE[0] * lim.velocity),
+                                      np.abs(qdd) / (CHECK_SHARE[1] * lim.acceleration),
+                                      np.abs(jerk) / (CHECK_SHARE[2] * lim.jerk)]), axis=1)
+        return tc, r
+
+    def repair(self, tc: np.ndarray, r: np.ndarray) -> None:
+        """Lower the speed cap around every stretch of check samples above 1, then re-solve."""
+        bad = r > 1.0
+        edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(np.int8), 0]))
+        w = self.width
+        for a, b in zip(edges[::2], edges[1::2]):
+            worst = float(r[a:b].max())
+            lo, hi = self.state(np.array([tc[a] - w, tc[b - 1] + w]))[0]
+            i0, i1 = np.searchsorted(self.s_k, [lo, hi])
+            i0, i1 = max(i0 - 1, 0), min(i1 + 1, len(self.s_k))
+            f = float(np.clip(0.97 / np.sqrt(worst), 0.5, 0.95))
+            self.cap[i0:i1] = np.minimum(self.cap[i0:i1], (f * self.sd[i0:i1]) ** 2)
+        self._solve()
 
 
 def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,
                 max_rate: float = 1.0) -> Segment:
-    """Time-parametrise the joint path Q (samples every ``h`` of path parameter s) at the
-    control period ``dt``: ds/dt ≤ ``max_rate``, slowed where a joint would exceed
-    REF_MARGIN of its velocity, acceleration or jerk limit, at rest at both ends."""
+    """Time-parametrise the joint path Q (samples every ``h`` of path parameter s) and sample
+    it at the control period ``dt``: ds/dt ≤ ``max_rate``, as fast as the limits allow
+    (time-optimal, then smoothed), at rest at both ends. The timing itself does not depend
+    on ``dt``."""
     Q = np.asarray(Q, float)
     if len(Q) < 2:
         Q = np.vstack([Q, Q])
@@ -169,60 +266,27 @@ def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,
     if np.abs(Q - Q[0]).max() < 1e-12:  # nothing moves: one tick at rest
         z = np.zeros((2, Q.shape[1]))
         return Segment(phase, Q[[0, -1]].copy(), z, z.copy(), np.array([0.0, (n - 1) * h]))
-    s_k = np.arange(n) * h
-    V = np.gradient(Q, h, axis=0)
-    A = np.gradient(V, h, axis=0)
-    Jk = np.gradient(A, h, axis=0)
-    vl, al, jl = (REF_MARGIN * x for x in (limits.velocity, limits.acceleration, limits.jerk))
-    # Slowing by ds/dt = σ scales q̇ by σ, q̈ by σ² and the jerk by σ³. Half the acceleration
-    # budget is kept for the changes of σ itself (q' s̈).
-    ratio = np.max(np.maximum.reduce([np.abs(V) / vl, np.sqrt(np.abs(A) / (0.5 * al)),
-                                      np.cbrt(np.abs(Jk) / jl)]), axis=1)
-    bound = np.minimum(max_rate, 1.0 / np.maximum(ratio, 1e-12))
-    vmax = np.max(np.abs(V), axis=0)
-    acc = float(np.min(0.5 * al / np.maximum(vmax, 1e-9)))  # s̈ bound from q' s̈ ≤ al / 2
-    w = max(1, int(round(SMOOTH_S / h)) | 1)
+    law = TimeLaw(Q, h, limits, max_rate)
     for _ in range(MAX_REPAIRS):
-        # Erode then average: a smooth profile that stays below the bound everywhere.
-        sd = _rest_to_rest(_moving(_moving(bound, w, "min"), w, "mean"), h, acc)
-        sd = _rest_to_rest(_moving(sd, w, "mean"), h, acc)
-        seg = _sample(Q, V, s_k, sd, dt, phase)
-        seg.sigma_min = float(np.min(sd[1:-1])) if n > 2 else 1.0
-        # Checked on the sampled reference: REF_MARGIN of the velocity and acceleration
-        # limits, the jerk limit except at the ends, where each segment starts from rest
-        # with a small step in acceleration that Ruckig rounds off.
-        jerk = np.gradient(seg.qdd, dt, axis=0)
-        jerk[:3] = jerk[-3:] = 0.0
-        over = np.max(np.maximum.reduce([np.abs(seg.qd) / (REF_MARGIN * limits.velocity),
-                                         np.abs(seg.qdd) / (REF_MARGIN * limits.acceleration),
-                                         np.abs(jerk) / (JERK_ALLOWANCE * limits.jerk)]), axis=1)
-        if over.max() <= 1.0:
-            return seg
-        # Slow down around the ticks that overshoot and try again.
-        bad = np.searchsorted(s_k, seg.s[over > 1.0])
-        mask = np.zeros(n, bool)
-        mask[np.clip(bad, 0, n - 1)] = True
-        bound = np.where(_moving(mask.astype(float), 2 * w + 1, "mean") > 0, 0.8 * bound, bound)
-    j = int(np.argmax(over))
-    raise PlanningError(f"cannot time the {phase} motion within the joint limits (tick {j}); "
-                        "lower the drawing speed or raise the acceleration limits")
-
-
-def _sample(Q, V, s_k, sd, dt, phase) -> Segment:
-    # Stream time at each knot: trapezoid rule on dt/ds = 1/ṡ.
-    dtau = 2.0 * np.diff(s_k) / np.maximum(sd[:-1] + sd[1:], 1e-12)
-    tau = np.concatenate([[0.0], np.cumsum(dtau)])
-    ticks = int(np.ceil(tau[-1] / dt - 1e-9))
-    tt = np.minimum(np.arange(ticks + 1) * dt, tau[-1])
-    s = _hermite(tt, tau, s_k, sd)
-    s = np.clip(np.maximum.accumulate(s), s_k[0], s_k[-1])
-    q = _hermite(s, s_k, Q, V)
-    q[-1] = Q[-1]
-    qd = np.gradient(q, dt, axis=0)
-    qdd = np.gradient(qd, dt, axis=0)
-    qd[0] = qd[-1] = 0.0
-    qdd[0] = qdd[-1] = 0.0
-    return Segment(phase, q, qd, qdd, s)
+        tc, r = law.check()
+        if r.max() <= 1.0:
+            break
+        law.repair(tc, r)
+    else:
+        tc, r = law.check()
+        if r.max() > 1.0:
+            j = int(np.argmax(r))
+            raise PlanningError(f"cannot time the {phase} motion within the joint limits (at {tc[j]:.2f} s of it); "
+                                "lower the drawing speed or raise the acceleration limits")
+    ticks = int(np.ceil(law.duration / dt - 1e-9))
+    tt = np.arange(ticks + 1) * dt
+    s, q, qd, qdd, _ = law.joints(tt)
+    q[-1], s[-1] = Q[-1], law.s_k[-1]
+    for a in (qd, qdd):
+        a[0] = a[-1] = 0.0
+    inner = (tc > law.width) & (tc < law.duration - law.width)
+    sigma = float(law.state(tc[inner])[1].min()) if inner.any() else 1.0
+    return Segment(phase, q, qd, qdd, s, sigma_min=min(sigma, 1.0), law=law)
 
 
 def smooth_path(xy: np.ndarray, h: float, sigma: float) -> np.ndarray:

@@ -1,8 +1,10 @@
 """Ruckig streaming of a solved reference at the control rate, with a safe stop.
 
-Each tick Ruckig is given the reference's full state (position, velocity, acceleration) a
-short look-ahead ahead, with that look-ahead as the minimum duration, so it arrives on
-time and never leaves the jerk, acceleration and velocity limits. SIGINT, SIGTERM or a
+Ruckig is given the reference's full state (position, velocity, acceleration) a short
+look-ahead ahead, with that look-ahead as the minimum duration, so it arrives on time and
+never leaves the jerk, acceleration and velocity limits. It re-plans every tick up to
+200 Hz and every 5 ms above (commands in between are sampled from its trajectory), so
+1 kHz costs little more planning than 200 Hz. SIGINT, SIGTERM or a
 failing transport switch Ruckig to its velocity interface with a zero target: the arm
 decelerates to standstill within the limits, then the pen is lifted off the board.
 """
@@ -95,13 +97,20 @@ def _ruckig():
 
 
 class Streamer:
-    """Streams references through Ruckig at period ``dt``; ``lookahead`` in seconds."""
+    """Streams references through Ruckig at period ``dt``; ``lookahead`` in seconds.
 
-    def __init__(self, limits: Limits, dt: float, lookahead: float):
+    Ruckig re-plans toward the reference every ``replan`` seconds (at least every tick
+    below 1 / replan Hz) and every tick's command is sampled from its current jerk-limited
+    trajectory, so at 1 kHz the commands are as fine as the rate while the planning work
+    stays that of 200 Hz.
+    """
+
+    def __init__(self, limits: Limits, dt: float, lookahead: float, replan: float = 0.005):
         self.rk = _ruckig()
         self.limits = limits
         self.dt = float(dt)
         self.L = max(1, int(round(lookahead / dt)))
+        self.m = max(1, min(self.L, int(round(replan / dt))))
 
     def _input(self):
         rk, lim = self.rk, self.limits
@@ -126,126 +135,149 @@ class Streamer:
         otg = rk.Ruckig(7, self.dt)
         inp = self._input()
         out = rk.OutputParameter(7)
-        q_ref, qd_ref, qdd_ref = ref["q"], ref["qd"], ref["qdd"]
-        M = len(q_ref)
-        inp.current_position = q_ref[0]
-        inp.current_velocity = np.zeros(7)
-        inp.current_acceleration = np.zeros(7)
-        rows: list[tuple] = []
+        cols = _Columns(self.dt, len(ref["q"]) + 64)
         errors: list[str] = []
         pace = _Pacer(self.dt) if realtime else None
 
-        def emit(phase: int, s: float, jerk) -> None:
-            k = len(rows)
-            q, qd, qdd = np.array(out.new_position), np.array(out.new_velocity), np.array(out.new_acceleration)
-            rows.append((k * self.dt, q, qd, qdd, np.array(jerk), phase, s))
-            if pace is not None:
+        def deliver(k: int, phase: int) -> None:
+            if pace is not None and k > 0:
                 pace.wait()
             if send is not None:
                 try:
-                    send(k, k * self.dt, q, qd, qdd, phase)
+                    send(k, k * self.dt, *(a.copy() for a in cols.last()), phase)
                 except Exception as exc:  # any failure of the transport stops the arm
                     errors.append(f"{type(exc).__name__}: {exc}")
                     stop.set(f"transport failure ({type(exc).__name__}: {exc})")
 
         # Tick 0 is the reference's first (rest) state.
-        out_first = (q_ref[0], np.zeros(7), np.zeros(7))
-        rows.append((0.0, *[np.array(a) for a in out_first], np.zeros(7), int(ref["phase"][0]), float(ref["s"][0])))
-        if send is not None:
-            try:
-                send(0, 0.0, *out_first, int(ref["phase"][0]))
-            except Exception as exc:
-                errors.append(f"{type(exc).__name__}: {exc}")
-                stop.set(f"transport failure ({type(exc).__name__}: {exc})")
+        q0 = np.asarray(ref["q"][0], float)
+        cols.add(q0.tolist(), [0.0] * 7, [0.0] * 7)
+        inp.current_position = q0
+        inp.current_velocity = np.zeros(7)
+        inp.current_acceleration = np.zeros(7)
+        deliver(0, int(ref["phase"][0]))
         if pace is not None:
             pace.start()
-
-        k = 1
-        while k < M + _STOP_TICKS_MAX and not stop.is_set():
-            j = min(k - 1 + self.L, M - 1)
-            inp.target_position = q_ref[j]
-            inp.target_velocity = qd_ref[j]
-            inp.target_acceleration = qdd_ref[j]
-            inp.minimum_duration = (j - k + 1) * self.dt if j > k - 1 else None
-            try:
-                res = otg.update(inp, out)
-            except rk.RuckigError as exc:
-                if k >= M - 1 and np.abs(np.array(inp.current_position) - q_ref[-1]).max() < 1e-6:
-                    break  # at the final rest state to rounding: done
-                stop.set(f"Ruckig failed ({str(exc).strip().splitlines()[0]})")
-                break
-            jerk = out.new_jerk
-            i = min(k, M - 1)
-            emit(int(ref["phase"][i]), float(ref["s"][i]), jerk)
-            out.pass_to_input(inp)
-            k += 1
-            if k >= M and (res == rk.Result.Finished or
-                           (np.abs(np.array(inp.current_position) - q_ref[-1]).max() < 1e-9 and
-                            np.abs(np.array(inp.current_velocity)).max() < 1e-9)):
-                break
+        n_ref = self._track(otg, inp, out, ref["q"], ref["qd"], ref["qdd"], cols, deliver, ref["phase"], stop)
+        phase = list(np.asarray(ref["phase"])[np.minimum(np.arange(n_ref), len(ref["q"]) - 1)])
+        s = list(np.asarray(ref["s"], float)[np.minimum(np.arange(n_ref), len(ref["q"]) - 1)])
         stop_tick = None
         if stop.is_set():
-            stop_tick = len(rows) - 1
-            # Brake: velocity interface, zero target, the full limits.
+            stop_tick = len(cols) - 1
+            # Brake from the last command: velocity interface, zero target, the full limits.
+            _set_current(inp, cols)
             inp.control_interface = rk.ControlInterface.Velocity
             inp.target_velocity = np.zeros(7)
             inp.target_acceleration = np.zeros(7)
             inp.minimum_duration = None
+            ph = PHASES.index("stop")
             for _ in range(_STOP_TICKS_MAX):
                 res = otg.update(inp, out)
-                emit(PHASES.index("stop"), np.nan, out.new_jerk)
+                cols.add(out.new_position, out.new_velocity, out.new_acceleration)
+                phase.append(ph)
+                s.append(np.nan)
+                deliver(len(cols) - 1, ph)
                 out.pass_to_input(inp)
                 if res == rk.Result.Finished:
                     break
-            # Make the standstill exact for what follows (Ruckig ends at |v| ~ 1e-15).
-            q_stop = np.array(out.new_position)
             if lift is not None:
-                seg = lift(q_stop)
-                sub = Streamer(self.limits, self.dt, self.L * self.dt)
-                tail = sub._follow(seg, emit_rows=rows, send=send, errors=errors, pace=pace)
-                del tail
-        t, q, qd, qdd, jk, ph, s = (np.array(c) for c in zip(*rows))
-        return StreamResult(t=t, q=q, qd=qd, qdd=qdd, jerk=jk, phase=ph.astype(int), s=s.astype(float),
+                seg = lift(cols.last()[0].copy())
+                n0 = len(cols)
+                never = StopRequest()  # after a stop there is no further fallback than standing still
+                otg = rk.Ruckig(7, self.dt)
+                inp = self._input()
+                inp.current_position = seg.q[0]
+                inp.current_velocity = np.zeros(7)
+                inp.current_acceleration = np.zeros(7)
+                ph = PHASES.index(seg.phase)
+                self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
+                phase += [ph] * (len(cols) - n0)
+                s += [np.nan] * (len(cols) - n0)
+        t = np.arange(len(cols)) * self.dt
+        q, qd, qdd, jk = cols.arrays()
+        return StreamResult(t=t, q=q, qd=qd, qdd=qdd, jerk=jk, phase=np.asarray(phase, int), s=np.asarray(s, float),
                             stopped=stop.reason, stop_tick=stop_tick, transport_errors=errors)
 
-    def _follow(self, seg: Segment, emit_rows: list, send, errors: list, pace) -> None:
-        """Stream one at-rest-to-at-rest segment after a stop (no further stop possible)."""
-        rk = self.rk
-        otg = rk.Ruckig(7, self.dt)
-        inp = self._input()
-        out = rk.OutputParameter(7)
-        inp.current_position = seg.q[0]
-        inp.current_velocity = np.zeros(7)
-        inp.current_acceleration = np.zeros(7)
-        M = len(seg)
-        ph = PHASES.index(seg.phase)
-        k = 1
-        while k < M + _STOP_TICKS_MAX:
-            j = min(k - 1 + self.L, M - 1)
-            inp.target_position = seg.q[j]
-            inp.target_velocity = seg.qd[j]
-            inp.target_acceleration = seg.qdd[j]
-            inp.minimum_duration = (j - k + 1) * self.dt if j > k - 1 else None
-            try:
-                res = otg.update(inp, out)
-            except rk.RuckigError:
-                break  # after a stop there is no further fallback than standing still
-            n = len(emit_rows)
-            qq, qv, qa = np.array(out.new_position), np.array(out.new_velocity), np.array(out.new_acceleration)
-            emit_rows.append((n * self.dt, qq, qv, qa, np.array(out.new_jerk), ph, np.nan))
-            if pace is not None:
-                pace.wait()
-            if send is not None:
+    def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
+               stop: StopRequest) -> int:
+        """Ticks 1 … toward the end of the reference (at rest); returns how many ticks ``cols``
+        holds for it (tick 0 included). Stops early when ``stop`` is set."""
+        rk, L, m, dt = self.rk, self.L, self.m, self.dt
+        M = len(q_ref)
+        ql, qdl, qddl = (np.asarray(a, float) for a in (q_ref, qd_ref, qdd_ref))
+        phases = np.asarray(phases)
+        last = np.asarray(q_ref[-1], float)
+        n_start = len(cols) - 1  # the tick the reference's first sample sits at
+        add = cols.add
+        k, k0, traj, done = 1, 1, None, False
+        while k < M + _STOP_TICKS_MAX and not stop.is_set():
+            if (k - 1) % m == 0:  # re-plan from the last command toward the reference
+                _set_current(inp, cols)
+                j = min(k - 1 + L, M - 1)
+                inp.target_position = ql[j]
+                inp.target_velocity = qdl[j]
+                inp.target_acceleration = qddl[j]
+                inp.minimum_duration = (j - k + 1) * dt if j > k - 1 else None
                 try:
-                    send(n, n * self.dt, qq, qv, qa, ph)
-                except Exception as exc:
-                    errors.append(f"{type(exc).__name__}: {exc}")
-            out.pass_to_input(inp)
+                    res = otg.update(inp, out)
+                except rk.RuckigError as exc:
+                    if k >= M - 1 and np.abs(cols.last()[0] - last).max() < 1e-6:
+                        break  # at the final rest state to rounding: done
+                    stop.set(f"Ruckig failed ({str(exc).strip().splitlines()[0]})")
+                    break
+                traj, k0 = out.trajectory, k
+                add(out.new_position, out.new_velocity, out.new_acceleration)
+                done = res != rk.Result.Working
+            else:  # between re-plans: sample the current Ruckig trajectory
+                tk = (k - k0 + 1) * dt
+                add(*traj.at_time(tk))
+                done = tk >= traj.duration
+            deliver(n_start + k, int(phases[min(k, M - 1)]))
             k += 1
-            if k >= M and (res == rk.Result.Finished or
-                           (np.abs(np.array(inp.current_position) - seg.q[-1]).max() < 1e-9 and
-                            np.abs(np.array(inp.current_velocity)).max() < 1e-9)):
+            if k >= M and (done or (np.abs(cols.last()[0] - last).max() < 1e-9 and
+                                    np.abs(cols.last()[1]).max() < 1e-9)):
                 break
+        return len(cols) - n_start
+
+
+def _set_current(inp, cols: "_Columns") -> None:
+    inp.current_position, inp.current_velocity, inp.current_acceleration = cols.last()
+
+
+class _Columns:
+    """The commands so far, in preallocated arrays: keeping Ruckig's outputs as Python lists
+    would leave millions of float objects for the garbage collector to walk at 1 kHz."""
+
+    def __init__(self, dt: float, capacity: int = 1024):
+        self.dt = dt
+        self.n = 0
+        self._a = np.empty((3, max(capacity, 16), 7))
+
+    def add(self, q, qd, qdd) -> None:
+        n = self.n
+        if n == self._a.shape[1]:
+            self._a = np.concatenate([self._a, np.empty_like(self._a)], axis=1)
+        a = self._a
+        a[0, n] = q
+        a[1, n] = qd
+        a[2, n] = qdd
+        self.n = n + 1
+
+    def last(self):
+        """The latest command: q, q̇, q̈ (views)."""
+        a, n = self._a, self.n - 1
+        return a[0, n], a[1, n], a[2, n]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def arrays(self):
+        """q, q̇, q̈ and the jerk of each tick: the change of q̈ over the tick before it (Ruckig's
+        jerk averaged over that tick, so within its limit wherever Ruckig's is)."""
+        q, qd, qdd = (self._a[i, :self.n].copy() for i in range(3))
+        jerk = np.zeros_like(qdd)
+        jerk[1:] = np.diff(qdd, axis=0) / self.dt
+        return q, qd, qdd, jerk
 
 
 class _Pacer:
