@@ -8,6 +8,7 @@ from ergoframe.errors import PlanningError, ProfileError, UnknownPluginError
 from ergoframe.profile import load_profile
 from ergoframe_plugins.backends.baxter import BaxterBackend, BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.kinematics import ArmModel, urdf_limits
+from ergoframe_plugins.backends.baxter.motion import pen_lift_segment
 
 SIZE = (0.4, 0.3)
 
@@ -101,3 +102,50 @@ def test_the_shipped_profile_builds():
     be = BaxterBackend(_where="backend.params", **prof.backend.params)
     assert be.params.arm == "right" and prof.size == (0.4, 0.3)
     assert 0.002 <= prof.pen.width <= 0.003
+
+
+def raster(rows: int, duration: float = 20.0, dt: float = 0.01):
+    """A serpentine over the board, row by row: it ends far from where it began, so the
+    warm-started IK has drifted along the arm's self-motion by its last point."""
+    t = np.arange(0, duration + dt / 2, dt)
+    u = t / duration * rows
+    r = np.minimum(np.floor(u), rows - 1)
+    f = u - r
+    x = 0.02 + 0.18 * (1 - np.cos(np.pi * np.where(r % 2 == 0, f, 1 - f)))
+    return t, np.c_[x, 0.02 + 0.26 * r / (rows - 1)]
+
+
+def test_pen_lift_continues_from_the_drifted_drawing_posture(pipe):
+    # Was: "pen lift: joint right_w0 jumps 0.318 rad": the lift's first IK solve was settled
+    # to the null-space posture instead of continuing from the drawing's last one.
+    t, xy = raster(rows=5)
+    motion = pipe.solve(t, xy, SIZE)
+    seg = {s.phase: s for s in motion.segments}
+    q_end = seg["draw"].q[-1]
+    end = pipe.arm.fk(q_end)[0]
+    settled = pipe.arm.solve(end, motion.board.axis, q_end, 300, settle=250)
+    assert settled.ok and np.abs(settled.q - q_end).max() > pipe.p.max_joint_step  # the case that flipped
+
+    lifts = [seg["pen_up"].q,
+             pen_lift_segment(pipe.arm, motion.board, pipe.limits, q_end, pipe.p.pen_lift, pipe.p.pen_speed,
+                              pipe.dt).q]  # the safe-stop lift uses the same IK
+    for Q in lifts:
+        np.testing.assert_array_equal(Q[0], q_end)
+        assert np.abs(np.diff(Q, axis=0)).sum(axis=0).max() < pipe.p.max_joint_step  # no self-motion jump
+        P, Z = pipe.arm.fk_many(Q)
+        cxy, height = motion.board.canvas(P)
+        assert np.abs(cxy - cxy[0]).max() < 1e-4 and abs(height[-1] - pipe.p.pen_lift) < 1e-4  # straight off
+        assert (Z @ motion.board.axis).min() > np.cos(2e-4)
+    down = seg["pen_down"].q
+    np.testing.assert_array_equal(down[-1], seg["draw"].q[0])
+    assert np.abs(np.diff(down, axis=0)).sum(axis=0).max() < pipe.p.max_joint_step
+
+
+def test_a_warm_solve_that_stalls_is_finished_without_flipping(pipe):
+    # Was: "the drawing: joint right_s1 jumps 0.301 rad" at the raster's top-left corner: far
+    # from mid-range the damped null-space pull held the residual just above tolerance, and
+    # the cold-seed retry found the other posture.
+    t, xy = raster(rows=6)
+    motion = pipe.solve(t, xy, SIZE)
+    Q = motion.segments[2].q
+    assert motion.segments[2].phase == "draw" and pipe.arm.margins(Q).min() > 0.05

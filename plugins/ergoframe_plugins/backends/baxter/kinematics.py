@@ -262,16 +262,28 @@ class ArmModel:
         return Solve(q, float(err[0]), float(err[1]), it)
 
     def solve_path(self, targets: np.ndarray, axis: np.ndarray, q0: np.ndarray,
-                   seeds: list[np.ndarray] | None = None) -> np.ndarray:
+                   seeds: list[np.ndarray] | None = None, continue_from: bool = False) -> np.ndarray:
         """IK along a path, each solve warm-started from the previous one. The first target
-        is solved cold from ``q0`` (then from ``seeds``); a later failure is retried cold
-        before it is reported as an :class:`IKFailure`."""
+        is solved cold from ``q0`` and settled to the null-space posture (then tried from
+        ``seeds``); a later failure is retried cold before it is reported as an :class:`IKFailure`.
+
+        ``continue_from=True``: ``q0`` is the posture the arm is in, at the first target (a
+        pen lift or approach joining a drawing). The first solve is then warm, not settled:
+        a long drawing drifts along the arm's self-motion, and settling would pull it back
+        to mid-range in one go, a posture jump between the first two samples.
+        """
         Q = np.empty((len(targets), 7))
         q = np.asarray(q0, float)
         for i, p in enumerate(targets):
-            s = self.solve(p, axis, q, MAX_ITER_COLD, settle=SETTLE) if i == 0 else self.solve(p, axis, q)
+            if i == 0 and not continue_from:
+                s = self.solve(p, axis, q, MAX_ITER_COLD, settle=SETTLE)
+            else:
+                s = self.solve(p, axis, q)
             if not s.ok:  # keep going from where the warm start got to, then try cold seeds
-                s = self.solve(p, axis, s.q, MAX_ITER_COLD)
+                # Without the null-space pull: far from mid-range its damped projection leaks
+                # into the task and can hold the residual just above POS_TOL; a cold seed
+                # would then flip the posture.
+                s = self.solve(p, axis, s.q, MAX_ITER_COLD, null_gain=0.0)
             for seed in ([] if s.ok else list(seeds or []) + [self.mid]):
                 s2 = self.solve(p, axis, seed, MAX_ITER_COLD)
                 if s2.ok or s2.pos_err < s.pos_err:

@@ -320,7 +320,7 @@ def _line(arm: ArmModel, board: Board, xy, h0: float, h1: float, q0, speed: floa
     heights = np.linspace(h0, h1, n)
     P = board.points(np.repeat(np.atleast_2d(xy), n, axis=0), heights)
     try:
-        Q = arm.solve_path(P, board.axis, q0)
+        Q = arm.solve_path(P, board.axis, q0, continue_from=True)
     except IKFailure as exc:
         raise _explain_ikfailure(exc, f"the {what} at canvas ({xy[0]:.3f}, {xy[1]:.3f}) m, "
                                       f"{heights[exc.index] * 1e3:.0f} mm off the board", board) from None
@@ -432,6 +432,6 @@ def pen_lift_segment(arm: ArmModel, board: Board, limits: Limits, q: np.ndarray,
     h1 = lift
     n = max(2, int(np.ceil((h1 - h0) / (speed * dt))) + 1)
     P = board.points(np.repeat(xy, n, axis=0), np.linspace(h0, h1, n))
-    Q = arm.solve_path(P, board.axis, q)
+    Q = arm.solve_path(P, board.axis, q, continue_from=True)
     Q[0] = q
     return parametrize(Q, max((h1 - h0) / (n - 1), 1e-9) / speed, limits, dt, "lift")
