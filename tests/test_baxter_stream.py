@@ -3,7 +3,6 @@ safe stop on a transport failure and on a real SIGINT, the run directory."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess

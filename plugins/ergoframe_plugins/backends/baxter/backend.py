@@ -199,6 +199,20 @@ class BaxterPipeline:
         }
 
 
+def motion_summary(motion: Motion, ev: dict[str, Any], res: StreamResult) -> dict[str, Any]:
+    """What every run driven by this pipeline reports about its motion, real or simulated."""
+    return {
+        "smoothing_max_mm": motion.info["smoothing_max_mm"],
+        "time_scale": motion.info["time_scale"],
+        "slowed_fraction": motion.info["slowed_fraction"],
+        "min_joint_margin_rad": ev["min_joint_margin_rad"],
+        "min_joint_margin_joint": ev["min_joint_margin_joint"],
+        "board_pose": motion.board.T.tolist(),
+        "phase_seconds": motion.info["phase_seconds"],
+        "stream_seconds": float(res.t[-1]),
+    }
+
+
 def _distance_to_path(P: np.ndarray, path: np.ndarray, idx: np.ndarray, window: int = 40) -> np.ndarray:
     """Distance of each point to the polyline ``path`` near its planned index (± window)."""
     n = len(path)
@@ -278,16 +292,9 @@ class BaxterBackend(Backend):
             "timing_rms_mm": ev["timing_rms_mm"],
             "timing_max_mm": ev["timing_max_mm"],
             "pen_height_max_mm": ev["pen_height_max_mm"],
-            "smoothing_max_mm": motion.info["smoothing_max_mm"],
-            "time_scale": motion.info["time_scale"],
-            "slowed_fraction": motion.info["slowed_fraction"],
-            "min_joint_margin_rad": ev["min_joint_margin_rad"],
-            "min_joint_margin_joint": ev["min_joint_margin_joint"],
             "limit_usage": ev["limit_usage"],
-            "board_pose": motion.board.T.tolist(),
+            **motion_summary(motion, ev, res),
             "board_pose_note": "maps canvas (x, y, height above the board) to the base frame",
-            "phase_seconds": motion.info["phase_seconds"],
-            "stream_seconds": float(res.t[-1]),
             "phases": list(PHASES),
             "transport": tr.summary(),
         }

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from typing import Any, Optional
 
 import cv2
 import numpy as np
@@ -21,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
 
-from ..baxter.backend import BaxterParams, BaxterPipeline, StreamStopped
+from ..baxter.backend import BaxterParams, BaxterPipeline, StreamStopped, motion_summary
 from ..baxter.motion import PHASES
 from ..baxter.stream import StopRequest, stop_on_signals
 from .ink import InkGrid, ink_likeness, overlay
@@ -288,15 +287,8 @@ class _Simulation:
             "load_seconds": load_seconds,
             "real_time_factor": sim_seconds / max(sim_wall, 1e-9),
             "frames": len(self.frames),
-            "smoothing_max_mm": motion.info["smoothing_max_mm"],
-            "time_scale": motion.info["time_scale"],
-            "slowed_fraction": motion.info["slowed_fraction"],
-            "min_joint_margin_rad": ev["min_joint_margin_rad"],
-            "min_joint_margin_joint": ev["min_joint_margin_joint"],
-            "board_pose": motion.board.T.tolist(),
+            **motion_summary(motion, ev, res),
             "board_pose_note": "maps canvas (x, y, height above the planned plane) to the base frame",
-            "phase_seconds": motion.info["phase_seconds"],
-            "stream_seconds": float(res.t[-1]),
             "warnings": warns,
         }
         return Execution(t=t_draw, xy=cxy[d], summary=summary,
