@@ -6,6 +6,9 @@ tip is. The board is a static box whose front face lies ``press_depth`` in front
 the planner drew on, so position control presses the tip into it by about that much.
 Collisions: robot links against the board only (self-collision off, as on the real arm's
 planner); the finger boxes end 18–33 mm past the gripper, well behind the pen tip.
+Only the drawing arm moves: the other arm, the head and the fingers are welded at their zero
+posture (fixed joints), which is what their servos held anyway and makes each physics step
+about 3× cheaper (Featherstone's cost grows with the movable joints and their motors).
 """
 from __future__ import annotations
 
@@ -73,7 +76,8 @@ def check_meshes(urdf: Path, share: Path) -> list[Path]:
 
 def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Path | None = None,
                   share: Path | None = None) -> str:
-    """The URDF text with absolute mesh paths and a pen link fixed to ``<side>_gripper``."""
+    """The URDF text with absolute mesh paths, a pen link fixed to ``<side>_gripper`` and every
+    joint but the drawing arm's seven welded (type fixed)."""
     if urdf_file is None:
         urdf_file, share = urdf_path()
     if not urdf_file.is_file():
@@ -81,6 +85,7 @@ def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Pa
     share = share if share is not None else urdf_file.parent
     check_meshes(urdf_file, share)
     text = urdf_file.read_text().replace('filename="package://', f'filename="{share.as_posix()}/')
+    text = _weld_all_but(text, {f"{side}_{j}" for j in JOINTS})
     L, r = pen_length, pen_radius
     barrel = L - TIP_CLEARANCE
     pen = f"""
@@ -103,6 +108,16 @@ def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Pa
     if not sep:
         raise PluginError(f"{urdf_file} is not a URDF (no </robot>)")
     return head + pen
+
+
+def _weld_all_but(urdf: str, moving: set[str]) -> str:
+    def weld(m: re.Match) -> str:
+        tag = m.group(0)
+        name = re.search(r'name="([^"]+)"', tag)
+        if name and name.group(1) in moving:
+            return tag
+        return re.sub(r'type="(revolute|prismatic|continuous)"', 'type="fixed"', tag)
+    return re.sub(r"<joint\b[^>]*>", weld, urdf)
 
 
 @dataclass(frozen=True)
@@ -178,12 +193,6 @@ class SimWorld:
         self.arm = [names[f"{cfg.side}_{j}"] for j in JOINTS]
         self.pen_link = links[PEN_LINK]
         self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] for j in self.arm]
-        # Every other movable joint (other arm, head, fingers) holds where it is.
-        self.others = [j for j in names.values() if p.getJointInfo(self.robot, j, physicsClientId=c)[2]
-                       in (p.JOINT_REVOLUTE, p.JOINT_PRISMATIC) and j not in self.arm]
-        for j in self.others:
-            p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=0.0, positionGain=1.0,
-                                    force=200.0, physicsClientId=c)
         # The joint damping of the URDF is the real arm's; the motors are a servo loop, so
         # PyBullet's default extra damping is off.
         for j in self.arm:
