@@ -54,5 +54,7 @@ def test_draws_a_recognisable_N_with_eisac(site, tmp_path):
     assert s["dynamics"] == "unicycle" and s["plan_info"]["path"].startswith("python")
     assert s["metric_final"] < 0.01 * s["metric_uniform"]
     inside, notches, outside = letter_scores(out)
-    # ink lies on the strokes, the notches between them stay mostly open, nothing outside
-    assert inside > 0.6 and notches < 0.45 * inside and outside < 0.05, (inside, notches, outside)
+    # ink lies on the strokes, the notches between them stay light, nothing outside. The
+    # default (0.3 mm pen, 720 s) gives notch/letter ink 0.17-0.20 over seeds 0-2; the former
+    # 1.8 mm marker over 120 s, a scribble nobody reads as an N, gave 0.29-0.39 and fails here.
+    assert inside > 0.7 and notches < 0.25 * inside and outside < 0.03, (inside, notches, outside)

@@ -27,4 +27,6 @@ def test_default_draw_is_an_N(tmp_path):
     assert s["metric_final"] < 0.01 * s["metric_uniform"]
     assert 0.25 <= s["ink_coverage"] <= 0.6
     inside, notches, outside = letter_scores(res.out)
-    assert inside > 0.6 and notches < 0.45 * inside and outside < 0.05, (inside, notches, outside)
+    # Notch/letter ink is 0.17-0.20 over seeds 0-2 with the profile's 0.3 mm pen over 720 s;
+    # the former 1.8 mm marker over 120 s (a scribble, not a readable N) gave 0.29-0.39.
+    assert inside > 0.7 and notches < 0.25 * inside and outside < 0.03, (inside, notches, outside)
