@@ -181,7 +181,7 @@ def test_gui_without_a_display_is_a_usage_error(monkeypatch):
             pass
 
 
-def test_pybullet_and_pinocchio_agree_and_the_pen_reaches_past_the_fingers():
+def test_pybullet_and_pinocchio_agree_and_the_pen_reaches_past_the_fingers(tmp_path):
     pipe = BaxterPipeline(BaxterParams())
     be = BaxterSimBackend()
     rng = np.random.default_rng(0)
@@ -190,18 +190,48 @@ def test_pybullet_and_pinocchio_agree_and_the_pen_reaches_past_the_fingers():
         for _ in range(5):
             q = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
             w.reset_arm(q)
-            tip, _ = pipe.arm.fk(q)
+            tip, axis = pipe.arm.fk(q)
             assert np.linalg.norm(w.tip() - tip) < 1e-6
-        # The fingers' collision boxes end well behind the pen tip along the pen axis.
-        w.reset_arm(np.array(pipe.p.start_posture))
-        p, c = w.p, w.client
-        tip, axis = pipe.arm.fk(np.array(pipe.p.start_posture))
-        names = {p.getJointInfo(w.robot, j, physicsClientId=c)[12].decode(): j
-                 for j in range(p.getNumJoints(w.robot, physicsClientId=c))}
+            assert np.linalg.norm(w.pen_axis() - axis) < 1e-6
+    # The fingers' collision boxes end well behind the pen tip along the pen axis: the URDF
+    # the world loads, here without merging its fixed links, so each finger is a link.
+    q0 = np.array(pipe.p.start_posture)
+    tip, axis = pipe.arm.fk(q0)
+    p = w.p
+    c = p.connect(p.DIRECT)
+    try:
+        path = tmp_path / "baxter_pen.urdf"
+        path.write_text(prepared_urdf("right", be.params.pen_length, 0.00075))
+        robot = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+        joints = {p.getJointInfo(robot, j, physicsClientId=c)[1].decode(): j for j in range(p.getNumJoints(robot, physicsClientId=c))}
+        links = {p.getJointInfo(robot, j, physicsClientId=c)[12].decode(): j for j in joints.values()}
+        for name, v in zip(pipe.joint_names, q0):
+            p.resetJointState(robot, joints[name], float(v), 0.0, physicsClientId=c)
         for finger in ("r_gripper_l_finger_tip", "r_gripper_r_finger_tip"):
-            lo_, hi_ = (np.array(v) for v in p.getAABB(w.robot, names[finger], physicsClientId=c))
+            lo_, hi_ = (np.array(v) for v in p.getAABB(robot, links[finger], physicsClientId=c))
             corners = np.array([[x, y, z] for x in (lo_[0], hi_[0]) for y in (lo_[1], hi_[1]) for z in (lo_[2], hi_[2])])
             assert ((tip - corners) @ axis).min() > 0.05
+    finally:
+        p.disconnect(c)
+
+
+def test_contacts_tell_the_pen_from_the_gripper_it_is_merged_with():
+    """The pen is part of the wrist body in the simulation; a board pushed in until the
+    fingers touch it must show the fingers as another part, and the tip's press as the pen's."""
+    pipe = BaxterPipeline(BaxterParams())
+    be = BaxterSimBackend(board_thickness=0.2)
+    q0 = np.array(pipe.p.start_posture)
+    tip, axis = pipe.arm.fk(q0)
+    for depth, gripper_touches in ((0.002, False), (0.13, True)):  # the finger pads sit ~115 mm behind the tip
+        # A board whose front face is `depth` behind the tip along the pen, facing the pen.
+        board = BaxterPipeline(BaxterParams(board={"center": (tip - depth * axis).tolist(), "normal": (-axis).tolist(),
+                                                   "up": [0.0, 0.0, 1.0]})).board(SIZE)
+        with SimWorld(be.world_config(0.0015), board) as w:
+            w.reset_arm(q0)
+            w.step()  # contact forces come from the solver
+            force, others = w.contacts()
+        assert force > 0.0
+        assert others == (["right_wrist (gripper or fingers)"] if gripper_touches else []), (depth, others)
 
 
 def test_a_missing_urdf_or_mesh_names_the_path_and_the_package(tmp_path):

@@ -162,6 +162,17 @@ def _full_model():
     return pin.buildModelFromUrdf(str(urdf))
 
 
+def pen_tip_placement(side: str, pen_length: float) -> np.ndarray:
+    """The pen tip's pose (4 × 4, tip z = pen axis) in the ``<side>_wrist`` link frame, the
+    frame of joint ``<side>_w2``: ``pen_length`` past ``<side>_gripper`` along its z."""
+    pin = _pin()
+    m = _full_model()
+    g = m.frames[m.getFrameId(f"{side}_gripper")]
+    if m.names[g.parentJoint] != f"{side}_w2":
+        raise PluginError(f"the Baxter URDF's {side}_gripper does not hang off {side}_w2")
+    return (g.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, pen_length]))).homogeneous.copy()
+
+
 def urdf_limits(side: str) -> dict[str, np.ndarray]:
     """The URDF's position and velocity limits of one arm's seven joints, in JOINTS order."""
     m = _full_model()

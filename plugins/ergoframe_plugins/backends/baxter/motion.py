@@ -130,6 +130,10 @@ V_SHARE, A_SHARE, J_SHARE = 0.9, 0.7, 0.5
 CHECK_SHARE = (0.95, 0.9, 0.85)  # velocity, acceleration, jerk
 CHECK_STEP = 1e-3  # s: the reference is checked on this grid, whatever the control rate
 MAX_REPAIRS = 15
+# s: TOPP-RA's gridpoints are at least this far apart along s (every knot of a coarser path).
+# Well inside the smoothing window (~0.05 s), so the timing hardly changes, and the check
+# above catches what happens between gridpoints; long drawings solve several times faster.
+GRID_STEP = 0.02
 
 
 def _toppra():
@@ -152,19 +156,28 @@ class TimeLaw:
     reference does not depend on the rate it is sampled at.
     """
 
-    def __init__(self, Q: np.ndarray, h: float, limits: Limits, max_rate: float = 1.0):
+    def __init__(self, Q: np.ndarray, h: float, limits: Limits, max_rate: float = 1.0,
+                 grid_step: float = GRID_STEP):
         self.tp = _toppra()
         self.Q = Q
-        self.s_k = np.arange(len(Q)) * h
+        knots = np.arange(len(Q)) * h
         self.limits = limits
-        self.path = self.tp.SplineInterpolator(self.s_k, Q)
+        self.path = self.tp.SplineInterpolator(knots, Q)
         spl = self.path.cspl
         # d³q/ds³ is constant per spline interval: take the larger side at each knot.
         j3 = np.abs(6.0 * spl.c[0])
         j3k = np.maximum(np.vstack([j3[:1], j3]), np.vstack([j3, j3[-1:]]))
         with np.errstate(divide="ignore"):
             sd_j = np.min(np.cbrt(J_SHARE * limits.jerk / j3k), axis=1)
-        self.cap = np.minimum(max_rate, sd_j) ** 2  # bound on x = ṡ² per knot
+        cap = np.minimum(max_rate, sd_j) ** 2  # bound on x = ṡ² per knot
+        # TOPP-RA's grid: every m-th knot and the last; each gridpoint takes the tightest cap
+        # of the knots in its two neighbouring grid intervals.
+        m = max(1, int(round(grid_step / h)))
+        idx = np.unique(np.r_[np.arange(0, len(Q), m), len(Q) - 1])
+        self.s_k = knots[idx]
+        span = np.minimum.reduceat(cap, idx)  # knots idx[j] … idx[j+1]-1
+        span = np.minimum(span[:-1], cap[idx[1:]]) if len(idx) > 1 else span  # … and idx[j+1]
+        self.cap = np.minimum(np.r_[span[:1], span], np.r_[span, span[-1:]]) if len(idx) > 1 else cap[idx]
         # Window: the jerk the averaging adds, q' Δs̈ / width, stays within half the limit.
         self.width = float(np.max(2.0 * A_SHARE * limits.acceleration / (0.5 * limits.jerk)))
         self._solve()

@@ -135,6 +135,8 @@ class _Simulation:
         self.n = p.physics_substeps
         self.h = pipe.dt / self.n
         self.ink = InkGrid(job.size, job.pen_width)
+        T = motion.board.T  # canvas origin and axes in the base frame, as plain tuples
+        self.frame = tuple(tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
         q0 = np.array(p.start_posture)
         world.reset_arm(q0)
         self.q_sim = [world.joints()[0]]
@@ -143,31 +145,36 @@ class _Simulation:
         self.step_on: list[bool] = []
         self.step_force: list[float] = []
         self.step_height: list[float] = []
-        self.other_links: set[int] = set()
+        self.other_links: set[str] = set()
         self.frames: list[np.ndarray] = []
         total = len(motion.stacked()["t"])
         self.frame_ticks = set(np.linspace(0, total - 1, p.frames).round().astype(int).tolist()) if p.frames else set()
 
     # -- one control tick ------------------------------------------------------------------
     def send(self, k, tk, q, qd, qdd, phase) -> None:
-        w, n, h = self.w, self.n, self.h
-        board, (Lx, Ly) = self.motion.board, self.size
-        reach, press, m = self.p.ink_reach, self.p.press_depth, self.p.board_margin
-        for i in range(1, n + 1):
-            tau = i * h
-            w.command(q + qd * tau + 0.5 * qdd * tau * tau, qd + qdd * tau)
+        w, n = self.w, self.n
+        tau = (np.arange(1, n + 1) * self.h)[:, None]
+        targets = (q + qd * tau + 0.5 * qdd * tau * tau).tolist()
+        rates = (qd + qdd * tau).tolist()
+        (ox, oy, oz), (rx, ry, rz), (ux, uy, uz), (nx, ny, nz) = self.frame
+        Lx, Ly = self.size
+        reach, m = self.p.ink_reach, self.p.board_margin
+        for i in range(n):
+            w.command(targets[i], rates[i])
             w.step()
-            tip = w.tip()
-            cxy, height = board.canvas(tip)
-            x, y = cxy[0]
+            # Plain floats here: this runs at the physics rate, where numpy's overhead shows.
+            tx, ty, tz = w.tip_tuple()
+            dx, dy, dz = tx - ox, ty - oy, tz - oz
+            x, y = dx * rx + dy * ry + dz * rz, dx * ux + dy * uy + dz * uz
             # Height above the simulated surface (press_depth in front of the planned plane).
-            above = float(height[0]) - press
+            above = dx * nx + dy * ny + dz * nz - self.p.press_depth
             # On the board body (the drawing area plus its margin); the grid keeps what falls
             # inside the drawing area.
             on = above <= reach and -m <= x <= Lx + m and -m <= y <= Ly + m
             self.ink.add((x, y), on)
             force, others = w.contacts()
-            self.other_links.update(others)
+            if others:
+                self.other_links.update(others)
             self.step_phase.append(phase)
             self.step_on.append(on)
             self.step_force.append(force)
@@ -228,7 +235,7 @@ class _Simulation:
                          f"{PHASES[self.step_phase[i_force]]}) exceeds max_contact_force = {p.max_contact_force:g} N; "
                          f"{100 * over:.1f}% of the physics steps were above it")
         if self.other_links:
-            names = ", ".join(self.w.link_name(j) for j in sorted(self.other_links))
+            names = ", ".join(sorted(self.other_links))
             warns.append(f"robot links other than the pen touched the board: {names}")
 
         ink_img = self.ink.flush()

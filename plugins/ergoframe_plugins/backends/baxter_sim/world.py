@@ -7,8 +7,10 @@ the planner drew on, so position control presses the tip into it by about that m
 Collisions: robot links against the board only (self-collision off, as on the real arm's
 planner); the finger boxes end 18–33 mm past the gripper, well behind the pen tip.
 Only the drawing arm moves: the other arm, the head and the fingers are welded at their zero
-posture (fixed joints), which is what their servos held anyway and makes each physics step
-about 3× cheaper (Featherstone's cost grows with the movable joints and their motors).
+posture (fixed joints), which is what their servos held anyway, and PyBullet merges every
+fixed link into its parent, so the pen is part of the ``<side>_wrist`` body and the robot has
+seven links: each physics step costs ~24 µs instead of ~180 µs (Featherstone's cost grows with
+the links and motors). The tip is the wrist frame times the URDF's fixed offset to the pen tip.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from ergoframe.errors import PluginError, UsageError
 
-from ..baxter.kinematics import JOINTS, urdf_path
+from ..baxter.kinematics import JOINTS, pen_tip_placement, urdf_path
 from ..baxter.motion import Board
 
 __all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepared_urdf"]
@@ -186,13 +188,17 @@ class SimWorld:
             path = Path(tmp) / "baxter_pen.urdf"
             path.write_text(text)
             with _quiet_stdout():
-                self.robot = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+                self.robot = p.loadURDF(str(path), useFixedBase=True, flags=p.URDF_MERGE_FIXED_LINKS,
+                                        physicsClientId=c)
         names = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
                  for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
-        links = {p.getJointInfo(self.robot, j, physicsClientId=c)[12].decode(): j for j in names.values()}
         self.arm = [names[f"{cfg.side}_{j}"] for j in JOINTS]
-        self.pen_link = links[PEN_LINK]
+        self.pen_link = self.arm[-1]  # the wrist body, the pen merged into it
+        T = pen_tip_placement(cfg.side, cfg.pen_length)
+        self._tip_offset = tuple(float(v) for v in T[:3, 3])
+        self._tip_axis = tuple(float(v) for v in T[:3, 2])
         self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] for j in self.arm]
+        self._kp, self._kd = [cfg.position_gain] * 7, [cfg.velocity_gain] * 7
         # The joint damping of the URDF is the real arm's; the motors are a servo loop, so
         # PyBullet's default extra damping is off.
         for j in self.arm:
@@ -224,12 +230,12 @@ class SimWorld:
             self.p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=self.client)
         self.command(q, np.zeros(7))
 
-    def command(self, q: np.ndarray, qd: np.ndarray) -> None:
-        cfg = self.cfg
+    def command(self, q, qd) -> None:
+        """Position-control set-point (q, q̇) for the arm's seven joints (sequences of floats)."""
         self.p.setJointMotorControlArray(
-            self.robot, self.arm, self.p.POSITION_CONTROL, targetPositions=list(map(float, q)),
-            targetVelocities=list(map(float, qd)), positionGains=[cfg.position_gain] * 7,
-            velocityGains=[cfg.velocity_gain] * 7, forces=self.max_force, physicsClientId=self.client)
+            self.robot, self.arm, self.p.POSITION_CONTROL, targetPositions=[float(v) for v in q],
+            targetVelocities=[float(v) for v in qd], positionGains=self._kp, velocityGains=self._kd,
+            forces=self.max_force, physicsClientId=self.client)
 
     def step(self) -> None:
         self.p.stepSimulation(physicsClientId=self.client)
@@ -239,22 +245,47 @@ class SimWorld:
         return np.array([s[0] for s in st]), np.array([s[1] for s in st])
 
     def tip(self) -> np.ndarray:
-        """The pen tip in the base frame (the pen link's frame is the gripper's)."""
+        """The pen tip in the base frame."""
+        return np.array(self.tip_tuple())
+
+    def tip_tuple(self) -> tuple[float, float, float]:
+        """tip() as plain floats, for the per-physics-step loop."""
         ls = self.p.getLinkState(self.robot, self.pen_link, computeForwardKinematics=True,
                                  physicsClientId=self.client)
-        pos, quat = np.array(ls[4]), ls[5]
-        R = np.array(self.p.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        return pos + R[:, 2] * self.cfg.pen_length
+        (px, py, pz), R = ls[4], self.p.getMatrixFromQuaternion(ls[5])
+        ox, oy, oz = self._tip_offset
+        return (px + R[0] * ox + R[1] * oy + R[2] * oz, py + R[3] * ox + R[4] * oy + R[5] * oz,
+                pz + R[6] * ox + R[7] * oy + R[8] * oz)
 
-    def contacts(self) -> tuple[float, list[int]]:
-        """(normal force of the pen on the board, N; other robot links touching the board)."""
+    def pen_axis(self) -> np.ndarray:
+        """The pen's axis (from the gripper toward the tip) in the base frame."""
+        ls = self.p.getLinkState(self.robot, self.pen_link, computeForwardKinematics=True,
+                                 physicsClientId=self.client)
+        return np.array(self.p.getMatrixFromQuaternion(ls[5])).reshape(3, 3) @ np.array(self._tip_axis)
+
+    def contacts(self) -> tuple[float, list[str]]:
+        """(normal force of the pen on the board, N; names of other robot parts touching it).
+
+        The pen shares the wrist body with the gripper, so a wrist contact counts as the pen's
+        only where it lies on the pen: within the pen's length behind the tip, near its axis.
+        """
         pts = self.p.getContactPoints(self.robot, self.board, physicsClientId=self.client)
+        if not pts:
+            return 0.0, []
         force, others = 0.0, set()
+        tip, axis = None, None
         for pt in pts:
             if pt[3] == self.pen_link:
-                force += pt[9]
+                if tip is None:
+                    tip, axis = np.array(self.tip_tuple()), self.pen_axis()
+                v = np.asarray(pt[5]) - tip
+                back = -float(v @ axis)
+                if -0.002 <= back <= self.cfg.pen_length and np.linalg.norm(v + back * axis) <= PEN_BODY_RADIUS + 0.002:
+                    force += pt[9]
+                    continue
+                others.add(f"{self.link_name(pt[3])} (gripper or fingers)")
             else:
-                others.add(pt[3])
+                others.add(self.link_name(pt[3]))
         return force, sorted(others)
 
     def link_name(self, link: int) -> str:
