@@ -1,14 +1,21 @@
-# Baxter's right arm drawing the portrait on a vertical 0.4 × 0.3 m board in a PyBullet
-# simulation (DESIGN.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
+# Baxter's right arm drawing the portrait on a vertical board in a PyBullet simulation
+# (DESIGN.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
 # position-controlled joints at 300 Hz physics; ink is left where the simulated tip touches
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in BaxterSimParams (baxter_sim/backend.py).
+#
+# The drawing: a face needs ~400 canvas widths of line and a pen ~1/700 of the width
+# (DESIGN.md §2), so a 25 × 30 cm portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes
+# of planned drawing (~100 m of line). A pen with inertia (double integrator, turn radius
+# v²/a ≈ 13 mm) draws smooth strokes the arm can follow and brings out the eyes and nose
+# better than a velocity-controlled pen; the arm's limits still slow it to ~1.9× the plan
+# (time_scale in summary.json), so the simulated drawing lasts ~18 minutes, ~25 s of wall time.
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a marker on a board (ink.png, camera.png).
 backend:
   name: baxter_sim
   params:
-    # -- the same arm and board as robots/baxter.yaml -------------------------------------
+    # -- the same arm, board centre and limits as robots/baxter.yaml ---------------------
     arm: right
     board:                      # base frame, metres
       center: [0.82, -0.70, 0.25]
@@ -36,17 +43,22 @@ backend:
     max_contact_force: 10.0     # N: larger forces are reported as warnings
     max_off_board: 0.03         # warn if the pen is off the board for > 3 % of the drawing
     frames: 0                   # > 0 writes animation.gif with that many frames
-    camera: {eye: [0.15, -1.3, 0.75], target: [0.72, -0.62, 0.22], fov: 45, width: 640, height: 480}  # over the right shoulder
-canvas: {width: 0.4, height: 0.3}
-pen: {width: 0.0015}            # 1.5 mm fine whiteboard marker
+    camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
+canvas: {width: 0.25, height: 0.3}
+pen: {width: 0.00035}           # 0.35 mm fineliner: ~100 m of line, ink coverage ≈ 0.5
 draw:
   controller: cfec
-  dynamics: single_integrator
-  duration: 180
-  dt: 0.005
+  dynamics: double_integrator
+  duration: 600
+  dt: 0.01
   coefficients: 50
   sample: portrait
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {max_speed: 0.2}    # m/s: 36 m of line in 180 s, ink coverage ≈ 0.45
+  double_integrator: {max_accel: 3.0}    # m/s²
+  single_integrator: {max_speed: 0.2}    # m/s
+controllers:
+  cfec: {cruise_speed: 0.2}    # m/s, the pen speed the plan settles at
+  eisac: {speed_limit: 0.2}
+  pto: {init_speed: 0.2}

@@ -25,7 +25,8 @@ from ergoframe_plugins.backends.baxter_sim.world import SimWorld, prepared_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "robots" / "baxter_sim.yaml"
-SIZE = (0.4, 0.3)
+_CANVAS = yaml.safe_load(PROFILE.read_text())["canvas"]
+SIZE = (_CANVAS["width"], _CANVAS["height"])
 
 
 def profile_with(tmp: Path, name: str = "sim.yaml", **params) -> Path:
@@ -90,7 +91,7 @@ def test_the_ink_is_where_the_simulated_tip_was(run):
     cv2.polylines(path, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, 0, 1)
     dist = cv2.distanceTransform((path > 0).astype(np.uint8), cv2.DIST_L2, 3)
     inked = ink < 128
-    assert inked.mean() > 0.02
+    assert inked.mean() > 0.5 * s["ink_coverage"] > 0  # about what path length × pen width covers
     assert np.percentile(dist[inked], 99.5) < 3.0  # within the pen's half-width (+ the tip's touch-down dot)
     # ...and the path is inked along its length (the pen stayed on the board).
     on_path = path == 0
@@ -109,7 +110,9 @@ def test_the_camera_image_shows_the_ink_on_the_board(run):
     cam = cv2.imread(str(res.out / "camera.png"))
     assert cam.shape == (480, 640, 3)
     b, g, r = (cam[..., i].astype(int) for i in range(3))
-    ink_px = (b > r + 25) & (b < 140) & (r < 80)  # the marker's dark blue
+    # The marker's blue over the grey board: a fine line covers a fraction of a camera pixel,
+    # so it shows as a bluish tint (blue − red = 65 × the covered fraction).
+    ink_px = b > r + 12
     assert 300 < ink_px.sum() < 0.3 * ink_px.size
     robot_px = (r > b + 40) & (r > g + 40)  # Baxter's red
     assert robot_px.mean() > 0.02
@@ -245,15 +248,49 @@ def test_a_missing_urdf_or_mesh_names_the_path_and_the_package(tmp_path):
 
 
 def test_ink_is_deposited_only_where_the_tip_touches():
-    ink = InkGrid(SIZE, 0.002)
+    size = (0.4, 0.3)
+    ink = InkGrid(size, 0.002)
     xs = np.linspace(0.05, 0.35, 300)
     for x in xs:
         ink.add((x, 0.15), on=x < 0.2)
     img = ink.flush()
-    col = lambda x: int(x / SIZE[0] * ink.W)  # noqa: E731
+    col = lambda x: int(x / size[0] * ink.W)  # noqa: E731
     row = ink.H // 2
     assert img[row, col(0.1)] < 64 and img[row, col(0.3)] == 255
     assert ink.steps_on == int((xs < 0.2).sum())
     # Line width is the pen's: about 2 mm = 2.5 px at this resolution.
     dark = (img[:, col(0.1)] < 128).sum()
     assert 2 <= dark <= 4
+
+
+def _face_likeness(run: Path, n: int = 128, sigma: float = 1.0) -> float:
+    """Correlation of ink and target over the portrait's face (below the hairline, between the
+    ears) at 128 px across the face: eyes, nose and mouth, which the whole-canvas likeness at
+    64 px hardly sees. Box in fractions of the portrait's width and the canvas height."""
+    tgt = 1.0 - cv2.imread(str(run / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    ink = 1.0 - cv2.imread(str(run / "ink.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    ink = cv2.resize(ink, (tgt.shape[1], tgt.shape[0]), interpolation=cv2.INTER_AREA)
+    cols = np.flatnonzero((tgt > 0.1).mean(axis=0) > 0.05)  # the portrait's columns
+    x0, W, H = cols[0], cols[-1] - cols[0], tgt.shape[0]
+
+    def face(img):
+        img = img[int(0.4 * H):int(0.85 * H), int(x0 + 0.2 * W):int(x0 + 0.8 * W)]
+        h = round(n * img.shape[0] / img.shape[1])
+        return cv2.GaussianBlur(cv2.resize(img, (n, h), interpolation=cv2.INTER_AREA), (0, 0), sigma).ravel()
+
+    return float(np.corrcoef(face(ink), face(tgt))[0, 1])
+
+
+def test_the_default_command_draws_a_face(tmp_path, run_cli, check_run):
+    """`ergoframe draw --robot baxter_sim`, nothing else: the portrait in simulated ink, with the
+    face's features. The former default (180 s, 1.5 mm marker, a head of hair with no face)
+    scored 0.51 on the face likeness; this one 0.78 (the canvas default: 0.74)."""
+    out = tmp_path / "run"
+    code, stdout, err = run_cli("draw", "--robot", "baxter_sim", "--quiet", "--out", out)
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["source"] == "sample:portrait" and s["warnings"] == []
+    assert s["pen_on_board_share"] > 0.99 and s["ink_likeness"] > 0.9
+    assert _face_likeness(out) > 0.7
+    got = check_run(out)
+    assert abs(got["metric_recomputed"] - s["metric_final"]) <= 0.03 * s["metric_final"]

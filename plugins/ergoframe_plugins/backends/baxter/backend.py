@@ -180,7 +180,9 @@ class BaxterPipeline:
         plan3 = motion.board.points(xy)
         at = motion.board.points(np.c_[np.interp(s, t, xy[:, 0]), np.interp(s, t, xy[:, 1])])
         e_time = np.linalg.norm(P - at, axis=1)
-        e_path = _distance_to_path(P, plan3, np.searchsorted(t, s))
+        # The tip is searched for within ±0.1 s of plan around where the timing puts it.
+        window = max(5, int(np.ceil(0.1 / max(float(np.median(np.diff(t))), 1e-6)))) if len(t) > 1 else 5
+        e_path = _distance_to_path(P, plan3, np.searchsorted(t, s), window)
         lim = self.limits
         usage = {name: float(np.max(np.abs(arr) / bound)) if len(arr) else 0.0 for name, arr, bound in
                  (("velocity", res.qd, lim.velocity), ("acceleration", res.qdd, lim.acceleration),

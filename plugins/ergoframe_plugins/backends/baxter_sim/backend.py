@@ -38,10 +38,10 @@ class SimWarning(UserWarning):
 
 class CameraParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    eye: Vec3 = Field((0.15, -1.3, 0.75), description="camera position, base frame, m")
-    target: Vec3 = Field((0.72, -0.62, 0.22), description="point the camera looks at, base frame, m")
+    eye: Vec3 = Field((0.05, -1.15, 0.62), description="camera position, base frame, m")
+    target: Vec3 = Field((0.74, -0.66, 0.25), description="point the camera looks at, base frame, m")
     up: Vec3 = Field((0.0, 0.0, 1.0), description="camera up direction")
-    fov: float = Field(45.0, gt=5.0, lt=150.0, description="vertical field of view, degrees")
+    fov: float = Field(38.0, gt=5.0, lt=150.0, description="vertical field of view, degrees")
     width: int = Field(640, ge=64, le=2048, description="camera.png width, px")
     height: int = Field(480, ge=48, le=2048, description="camera.png height, px")
     frame_width: int = Field(320, ge=64, le=1280, description="animation frame width, px (height keeps the aspect)")
@@ -163,7 +163,8 @@ class _Simulation:
             w.command(targets[i], rates[i])
             w.step()
             # Plain floats here: this runs at the physics rate, where numpy's overhead shows.
-            tx, ty, tz = w.tip_tuple()
+            tip, axis = w.tip_and_axis()
+            tx, ty, tz = tip
             dx, dy, dz = tx - ox, ty - oy, tz - oz
             x, y = dx * rx + dy * ry + dz * rz, dx * ux + dy * uy + dz * uz
             # Height above the simulated surface (press_depth in front of the planned plane).
@@ -172,7 +173,7 @@ class _Simulation:
             # inside the drawing area.
             on = above <= reach and -m <= x <= Lx + m and -m <= y <= Ly + m
             self.ink.add((x, y), on)
-            force, others = w.contacts()
+            force, others = w.contacts(tip, axis)
             if others:
                 self.other_links.update(others)
             self.step_phase.append(phase)

@@ -246,41 +246,46 @@ class SimWorld:
 
     def tip(self) -> np.ndarray:
         """The pen tip in the base frame."""
-        return np.array(self.tip_tuple())
+        return np.array(self.tip_and_axis()[0])
 
-    def tip_tuple(self) -> tuple[float, float, float]:
-        """tip() as plain floats, for the per-physics-step loop."""
+    def pen_axis(self) -> np.ndarray:
+        """The pen's axis (from the gripper toward the tip) in the base frame."""
+        return np.array(self.tip_and_axis()[1])
+
+    def tip_and_axis(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(tip, pen axis) in the base frame as plain floats: this runs every physics step,
+        where numpy's per-call overhead would cost more than the arithmetic."""
         ls = self.p.getLinkState(self.robot, self.pen_link, computeForwardKinematics=True,
                                  physicsClientId=self.client)
         (px, py, pz), R = ls[4], self.p.getMatrixFromQuaternion(ls[5])
         ox, oy, oz = self._tip_offset
-        return (px + R[0] * ox + R[1] * oy + R[2] * oz, py + R[3] * ox + R[4] * oy + R[5] * oz,
-                pz + R[6] * ox + R[7] * oy + R[8] * oz)
+        ax, ay, az = self._tip_axis
+        return ((px + R[0] * ox + R[1] * oy + R[2] * oz, py + R[3] * ox + R[4] * oy + R[5] * oz,
+                 pz + R[6] * ox + R[7] * oy + R[8] * oz),
+                (R[0] * ax + R[1] * ay + R[2] * az, R[3] * ax + R[4] * ay + R[5] * az,
+                 R[6] * ax + R[7] * ay + R[8] * az))
 
-    def pen_axis(self) -> np.ndarray:
-        """The pen's axis (from the gripper toward the tip) in the base frame."""
-        ls = self.p.getLinkState(self.robot, self.pen_link, computeForwardKinematics=True,
-                                 physicsClientId=self.client)
-        return np.array(self.p.getMatrixFromQuaternion(ls[5])).reshape(3, 3) @ np.array(self._tip_axis)
-
-    def contacts(self) -> tuple[float, list[str]]:
+    def contacts(self, tip=None, axis=None) -> tuple[float, list[str]]:
         """(normal force of the pen on the board, N; names of other robot parts touching it).
 
         The pen shares the wrist body with the gripper, so a wrist contact counts as the pen's
         only where it lies on the pen: within the pen's length behind the tip, near its axis.
+        ``tip``/``axis``: the current tip_and_axis(), if the caller has it.
         """
         pts = self.p.getContactPoints(self.robot, self.board, physicsClientId=self.client)
         if not pts:
             return 0.0, []
         force, others = 0.0, set()
-        tip, axis = None, None
+        if tip is None:
+            tip, axis = self.tip_and_axis()
+        (tx, ty, tz), (ax, ay, az) = tip, axis
+        reach, radius = self.cfg.pen_length, PEN_BODY_RADIUS + 0.002
         for pt in pts:
             if pt[3] == self.pen_link:
-                if tip is None:
-                    tip, axis = np.array(self.tip_tuple()), self.pen_axis()
-                v = np.asarray(pt[5]) - tip
-                back = -float(v @ axis)
-                if -0.002 <= back <= self.cfg.pen_length and np.linalg.norm(v + back * axis) <= PEN_BODY_RADIUS + 0.002:
+                vx, vy, vz = pt[5][0] - tx, pt[5][1] - ty, pt[5][2] - tz
+                back = -(vx * ax + vy * ay + vz * az)  # distance behind the tip along the pen
+                rx, ry, rz = vx + back * ax, vy + back * ay, vz + back * az
+                if -0.002 <= back <= reach and rx * rx + ry * ry + rz * rz <= radius * radius:
                     force += pt[9]
                     continue
                 others.add(f"{self.link_name(pt[3])} (gripper or fingers)")
