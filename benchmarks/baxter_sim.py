@@ -1,15 +1,19 @@
-"""baxter_sim speed (issue 5): 60 s of drawing simulated in ≤ 20 s of wall time on one core.
+"""baxter_sim speed (issue 5): 60 s of drawing simulated in ≤ 20 s of wall time on one core,
+and the whole default command (`ergoframe draw --robot baxter_sim`) in ≤ 60 s.
 
-    python benchmarks/baxter_sim.py [--repeat 3]
+    python benchmarks/baxter_sim.py [--repeat 3] [--whole 1]
 
 Plans a 60 s portrait once with the profile's defaults, then times the backend's execution
 (PyBullet load, streaming through Ruckig into the simulation, ink, camera) several times
-and prints medians. Run it on an otherwise idle machine: the figures are wall time.
+and prints medians; then runs the default command as a user would, ``--whole`` times.
+Run it on an otherwise idle machine: the figures are wall time.
 """
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -29,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--whole", type=int, default=1, help="runs of the whole default command (0: skip)")
     args = ap.parse_args()
 
     prof = load_profile("baxter_sim")
@@ -64,6 +69,17 @@ def main() -> None:
     print(f"  PyBullet world load: {statistics.median(loads):.2f} s")
     print(f"  whole execute (IK, load, simulation, camera, ink.png): {statistics.median(totals):.2f} s "
           f"(target: 60 s of drawing in <= 20 s)")
+    if args.whole > 0:
+        whole = []
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(args.whole):
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "ergoframe", "draw", "--robot", "baxter_sim", "--quiet",
+                                "--out", str(Path(tmp) / f"default{i}")], check=True, capture_output=True)
+                whole.append(time.perf_counter() - t0)
+        d = prof.draw
+        print(f"  whole default command ({d.duration:g} s {d.dynamics} plan, K = {d.coefficients}): "
+              f"{statistics.median(whole):.1f} s, median of {args.whole} (target: <= 60 s)")
 
 
 if __name__ == "__main__":

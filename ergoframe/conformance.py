@@ -60,15 +60,41 @@ def _letter_problem(dyn, duration=20.0, dt=0.005, K=10, seed=0, start=(0.5, 0.5)
     return Problem(basis=b, phik=tgt.phi_k(b), duration=duration, dt=dt, x0=x0, seed=seed)
 
 
-def _dynamics_for(name: str):
-    """A dynamics model with the parameters of the built-in canvas profile when it has some."""
-    from .profile import load_profile
+def _home_profile(name: str):
+    """The profile whose settings the checks use for dynamics model ``name``: the built-in
+    canvas profile when it has parameters for the model, else the first installed profile
+    that draws with it (a plugin package's own profile), else None."""
+    from .profile import load_profile, profile_paths
 
     try:
-        params = load_profile("canvas").dynamics.get(name, {})
+        canvas = load_profile("canvas")
+        if name in canvas.dynamics:
+            return canvas
     except ErgoframeError:
-        params = {}
+        pass
+    for robot in profile_paths():
+        try:
+            prof = load_profile(robot)
+        except ErgoframeError:
+            continue
+        if prof.draw.dynamics == name:
+            return prof
+    return None
+
+
+def _dynamics_for(name: str):
+    """A dynamics model with the parameters of its home profile (see _home_profile), if any."""
+    prof = _home_profile(name)
+    params = prof.dynamics.get(name, {}) if prof is not None else {}
     return registry.load("dynamics", name)(**params)
+
+
+def _controller_for(cls, dname: str):
+    """The controller with the parameters the dynamics model's home profile gives it: a model
+    that needs tuning (a cart that steers only while rolling) ships it with its profile."""
+    prof = _home_profile(dname)
+    params = prof.controllers.get(cls.name, {}) if prof is not None else {}
+    return cls(**params)
 
 
 # -- controllers -----------------------------------------------------------------------------
@@ -126,7 +152,7 @@ def _controller_checks(name: str) -> Iterator[Check]:
             if seed not in cache:
                 dyn = _dynamics_for(dname)
                 prob = _letter_problem(dyn, seed=seed)
-                cache[seed] = (run_controller(cls(), prob, dyn)[0], prob, dyn)
+                cache[seed] = (run_controller(_controller_for(cls, dname), prob, dyn)[0], prob, dyn)
             return cache[seed]
 
         def shapes(planned=planned):
@@ -154,7 +180,7 @@ def _controller_checks(name: str) -> Iterator[Check]:
 
         def deterministic(planned=planned, dname=dname):
             plan, prob, dyn = planned()
-            again, _ = run_controller(cls(), _letter_problem(_dynamics_for(dname)), dyn)
+            again, _ = run_controller(_controller_for(cls, dname), _letter_problem(_dynamics_for(dname)), dyn)
             assert np.array_equal(plan.pen, again.pen), "two plans with the same seed differ"
 
         def converges(planned=planned):
@@ -172,7 +198,7 @@ def _controller_checks(name: str) -> Iterator[Check]:
             prob.phik = prob.phik.copy()
             prob.phik[1, 1] = np.nan  # a poisoned target drives the state to NaN
             try:
-                run_controller(cls(), prob, dyn)
+                run_controller(_controller_for(cls, dname), prob, dyn)
             except PlanningError as exc:
                 assert "step" in str(exc), f"the error must name the step: {exc}"
             else:

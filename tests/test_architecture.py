@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 CORE = Path(__file__).resolve().parents[1] / "ergoframe"
-FRONT_END = {"cli.py"}
+FRONT_END = {"cli.py", "__main__.py"}
 FORBIDDEN = ("ergoframe_plugins", "argparse", "tqdm", "click", "rich")
 
 

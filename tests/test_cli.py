@@ -175,15 +175,20 @@ def test_huge_image_is_downsampled_in_bounded_memory(tmp_path):
     cv2.imwrite(str(big), img)
     del img
     code = textwrap.dedent(f"""
-        import resource, sys
+        import re, resource, sys
         from ergoframe.cli import main
         rc = main(["draw", "--image", {str(big)!r}, "--duration", "3", "--out", {str(tmp_path / 'run')!r}, "--quiet"])
-        print(rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        # VmHWM is this program's own peak; ru_maxrss would also count the forked parent's pages
+        try:
+            kib = int(re.search(r"VmHWM:\s+(\d+)", open("/proc/self/status").read()).group(1))
+        except OSError:
+            kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        print(rc, kib)
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     rc, kib = map(int, r.stdout.split()[-2:])
     assert rc == 0
-    assert kib < 1024 * 1024  # under 1 GiB peak
+    assert kib < 1024 * 1024, kib  # under 1 GiB peak
     tgt = cv2.imread(str(tmp_path / "run" / "target.png"), cv2.IMREAD_GRAYSCALE)
     assert tgt.shape[1] <= 1024
     # the dark rectangle sits in the middle of the target
@@ -216,3 +221,15 @@ def test_metric_final_recomputes_from_the_files(runs_N):
     run = runs_N["double_integrator"]
     s = json.loads((run / "summary.json").read_text())
     assert _recompute_metric(run) == pytest.approx(s["metric_final"], rel=0.03)
+
+
+def test_python_m_ergoframe_and_a_closed_pipe(tmp_path):
+    """`python -m ergoframe` is the command; a reader that leaves (`| true` reads nothing) is no error."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "ergoframe", "list"], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.startswith("controllers:")
+    r = subprocess.run(f'"{sys.executable}" -m ergoframe list | true; exit ${{PIPESTATUS[0]}}', shell=True,
+                       executable="/bin/bash", capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr

@@ -45,6 +45,16 @@ def test_conformance_of_the_installed_dynamics(site, tmp_path):
     assert "0 failed" in r.stdout and "FAIL" not in r.stdout
 
 
+@pytest.mark.parametrize("controller, line", [
+    ("eisac", "PASS  controller:eisac:converges[unicycle]"),  # with the settings its profile ships
+    ("cfec", "PASS  controller:cfec:refuses_unsupported_dynamics"),  # CFEC cannot drive a nonlinear cart
+])
+def test_controller_conformance_covers_the_installed_cart(site, tmp_path, controller, line):
+    r = _ergoframe(site, "check", f"controller:{controller}", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert line in r.stdout and "0 failed" in r.stdout
+
+
 def test_draws_a_recognisable_N_with_eisac(site, tmp_path):
     out = tmp_path / "run"
     r = _ergoframe(site, "draw", "--robot", "unicycle_bot", "--controller", "eisac", "--out", out,

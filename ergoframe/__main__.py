@@ -1,0 +1,4 @@
+"""`python -m ergoframe` is the `ergoframe` command."""
+from ergoframe.cli import main
+
+raise SystemExit(main())
