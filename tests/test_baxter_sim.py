@@ -294,3 +294,18 @@ def test_the_default_command_draws_a_face(tmp_path, run_cli, check_run):
     assert _face_likeness(out) > 0.7
     got = check_run(out)
     assert abs(got["metric_recomputed"] - s["metric_final"]) <= 0.03 * s["metric_final"]
+
+
+def test_quiet_prints_only_the_run_directory(tmp_path):
+    """With --quiet the stdout is the run directory alone (`RUN=$(ergoframe draw … -q)` works)
+    and PyBullet's C++ banner ("pybullet build time: …", written to fd 2 on import) is gone."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "ergoframe", "draw", "--robot", "baxter_sim", "--text", "N",
+                        "--duration", "2", "-K", "10", "--quiet", "--out", str(out)],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == f"{out}\n", r.stdout
+    assert "pybullet" not in r.stderr, r.stderr

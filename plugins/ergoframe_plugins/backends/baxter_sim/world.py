@@ -38,21 +38,24 @@ TIP_CLEARANCE = 0.015  # the barrel's collision ends this far behind the tip: on
 
 def pybullet_module():
     try:
-        import pybullet
+        with _quiet(sys.stderr):  # "pybullet build time: …", printed by its C++ side on import
+            import pybullet
     except ImportError as exc:  # the plugin is then listed as broken with this reason
         raise PluginError(f"the baxter_sim backend needs PyBullet (pip install pybullet): {exc}") from None
     return pybullet
 
 
 @contextmanager
-def _quiet_stdout():
-    """PyBullet's C++ loader prints a warning per link without inertia straight to fd 1."""
+def _quiet(stream=None):
+    """PyBullet's C++ side writes straight to the file descriptors (a banner on stderr at
+    import, a warning per link without inertia on stdout at load): send them to /dev/null."""
+    stream = sys.stdout if stream is None else stream
     try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # captured stdout without a descriptor
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):  # captured stream without a descriptor
         yield
         return
-    sys.stdout.flush()
+    stream.flush()
     saved = os.dup(fd)
     try:
         with open(os.devnull, "wb") as null:
@@ -187,7 +190,7 @@ class SimWorld:
         with tempfile.TemporaryDirectory(prefix="ergoframe-baxter-sim-") as tmp:
             path = Path(tmp) / "baxter_pen.urdf"
             path.write_text(text)
-            with _quiet_stdout():
+            with _quiet():
                 self.robot = p.loadURDF(str(path), useFixedBase=True, flags=p.URDF_MERGE_FIXED_LINKS,
                                         physicsClientId=c)
         names = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
