@@ -180,7 +180,7 @@ def test_huge_image_is_downsampled_in_bounded_memory(tmp_path):
         rc = main(["draw", "--image", {str(big)!r}, "--duration", "3", "--out", {str(tmp_path / 'run')!r}, "--quiet"])
         # VmHWM is this program's own peak; ru_maxrss would also count the forked parent's pages
         try:
-            kib = int(re.search(r"VmHWM:\s+(\d+)", open("/proc/self/status").read()).group(1))
+            kib = int(re.search(r"VmHWM:[ \t]+([0-9]+)", open("/proc/self/status").read()).group(1))
         except OSError:
             kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         print(rc, kib)
