@@ -314,3 +314,59 @@ def test_descent_nominal_rejects_a_lagging_or_nonlinear_pen(phik_N):
         with pytest.raises(ProfileError, match=r"eisac: nominal 'descent' needs a pen driven directly .*"
                                                rf"'{dyn.name}' is not"):
             EISAC(nominal="descent").plan(problem(phik_N, dyn, duration=0.1, dt=0.01), dyn)
+
+
+class BouncingCart(Unicycle):
+    """A cart whose reflection at the border mirrors its heading too (as the example package's)."""
+
+    def reflect(self, x, size):
+        x = np.array(x, dtype=float)
+        for axis in (0, 1):
+            while not 0.0 <= x[axis] <= size[axis]:
+                x[axis] = -x[axis] if x[axis] < 0.0 else 2 * size[axis] - x[axis]
+                x[2] = np.pi - x[2] if axis == 0 else -x[2]
+        return x
+
+
+def test_the_python_path_adjoint_carries_a_heading_mirror(phik_N):
+    """Through a bounce that mirrors the heading, hᵀρ for the turn input matches finite
+    differences (to the Euler linearisation's O(dt)); flipping only the pen, as a default
+    reflection would, gets the turn gradient before the bounce wrong."""
+    dyn = BouncingCart()
+    basis = Basis(8, SIZE)
+    phik = phik_N.phi_k(basis)
+    dt, H, n, K = 0.002, 40, 3, basis.K
+    x0 = np.array([0.006, 0.1, np.pi * 0.9])  # heading into the left border
+    U = np.tile([0.8, 0.3], (H, 1))
+    S_past = 500 * basis.F(np.array([[0.09, 0.1], [0.05, 0.06]])).sum(0)
+    work = [np.empty((H, K)) for _ in range(4)] + [np.empty((K, K)), np.empty((K, K)), np.empty(K)]
+    G = np.empty((H, 2))
+
+    def cost(U, flips=None):
+        X, Fl = [x0], np.ones((H, n))
+        for j in range(H):
+            raw = dyn.step(X[j], U[j], dt)
+            X.append(dyn.reflect(raw, SIZE))
+            if not (0 <= raw[0] <= SIZE[0] and 0 <= raw[1] <= SIZE[1]):
+                Fl[j] = EISAC.mirror_diagonal(dyn, raw, SIZE) if flips is None else flips
+        X = np.array(X)
+        J = kern.horizon_cost_grad(np.ascontiguousarray(X[1:, :2]), 1, S_past, 1000, phik, basis.lam,
+                                   1 / basis.h, basis.wx, basis.wy, 1000.0, *SIZE, 0.004, 0.004, 1.0, *work, G)
+        LX = np.zeros((H, n))
+        LX[:, :2] = G
+        A = np.array([dyn.dfdx(X[j], U[j]) for j in range(H)])
+        B = np.array([dyn.dfdu(X[j], U[j]) for j in range(H)])
+        V = np.empty((H, 2))
+        kern.adjoint_tv(LX, A, B, Fl, dt, V)
+        return J, V, Fl
+
+    _, V, Fl = cost(U)
+    bounce = int(np.flatnonzero((Fl != 1).any(axis=1))[0])
+    assert list(Fl[bounce]) == [-1.0, 1.0, -1.0] and 5 < bounce < H - 5  # x and θ mirrored
+    _, V_pen_only, _ = cost(U, flips=np.array([-1.0, 1.0, 1.0]))
+    for j in (0, bounce // 2):
+        e = np.zeros_like(U)
+        e[j, 1] = 1e-4
+        fd = (cost(U + e)[0] - cost(U - e)[0]) / 2e-4 / dt
+        assert V[j, 1] == pytest.approx(fd, rel=0.05)
+        assert V_pen_only[j, 1] != pytest.approx(fd, rel=0.05)

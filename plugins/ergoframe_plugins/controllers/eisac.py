@@ -166,6 +166,20 @@ class EISAC(Controller):
             M = A @ M
         return None
 
+    @staticmethod
+    def mirror_diagonal(dyn: Dynamics, raw: np.ndarray, size) -> np.ndarray:
+        """diag ∂reflect/∂x at a state that left the canvas, by central differences (exact,
+        ±1, for a mirror). The model's reflect() may mirror more than the pen and its
+        velocity (a cart's heading turns too); the adjoint must carry what it does."""
+        out = np.ones(len(raw))
+        for k in range(len(raw)):
+            e = 1e-7 * max(1.0, abs(raw[k]))
+            up, down = raw.copy(), raw.copy()
+            up[k] += e
+            down[k] -= e
+            out[k] = round((dyn.reflect(up, size)[k] - dyn.reflect(down, size)[k]) / (2 * e), 6)
+        return out
+
     # -- planning -------------------------------------------------------------------------
     @staticmethod
     def _sizes(p, problem):
@@ -362,7 +376,6 @@ class EISAC(Controller):
         args = (phik, basis.lam, inv_h)
         barrier_args = (size[0], size[1], c["mx"], c["my"], p.barrier_weight)
 
-        pen_vel = dyn.pen_velocity_index
         Fl = np.ones((H, n))
 
         def simulate(x, U, i):
@@ -374,11 +387,8 @@ class EISAC(Controller):
                 X[j + 1] = dyn.reflect(raw, size)
                 if not np.isfinite(X[j + 1]).all():
                     self._nonfinite(i + w * (j + 1), dt, N)
-                for axis in (0, 1):  # mirrored once: the adjoint must see it (see kernels)
-                    if not 0.0 <= raw[ip[axis]] <= size[axis]:
-                        Fl[j, ip[axis]] = -1.0
-                        if pen_vel is not None:
-                            Fl[j, pen_vel[axis]] = -1.0
+                if any(not 0.0 <= raw[ip[axis]] <= size[axis] for axis in (0, 1)):
+                    Fl[j] = self.mirror_diagonal(dyn, raw, size)  # the adjoint must see it
             return X, np.ascontiguousarray(dyn.pen(X[1:]), dtype=float)
 
         x = xs[0].copy()
