@@ -309,3 +309,18 @@ def test_quiet_prints_only_the_run_directory(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout == f"{out}\n", r.stdout
     assert "pybullet" not in r.stderr, r.stderr
+
+
+def test_the_left_arm_tip_agrees_with_pinocchio_too():
+    """The pen is merged into <side>_wrist; its fixed offset must hold for either arm."""
+    left = dict(arm="left", board={"center": [0.82, 0.70, 0.25], "normal": [-1, 0, 0], "up": [0, 0, 1]},
+                start_posture=[1.01, -0.69, -0.56, 2.13, 1.50, -1.13, 0.17])
+    pipe = BaxterPipeline(BaxterParams(**left))
+    rng = np.random.default_rng(2)
+    lo, hi = pipe.limits.lower, pipe.limits.upper
+    with SimWorld(BaxterSimBackend(**left).world_config(0.0015), pipe.board(SIZE)) as w:
+        for _ in range(3):
+            q = lo + (hi - lo) * rng.uniform(0.2, 0.8, 7)
+            w.reset_arm(q)
+            tip, axis = pipe.arm.fk(q)
+            assert np.linalg.norm(w.tip() - tip) < 1e-6 and np.linalg.norm(w.pen_axis() - axis) < 1e-6
