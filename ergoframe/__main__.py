@@ -1,4 +1,5 @@
 """`python -m ergoframe` is the `ergoframe` command."""
 from ergoframe.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

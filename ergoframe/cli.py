@@ -235,9 +235,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ergoframe: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # `ergoframe list | head`: the reader left; not an error of ours
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    except BrokenPipeError:  # `ergoframe list | head`: the reader left before the end
+        null = os.open(os.devnull, os.O_WRONLY)  # so the exit-time flush has somewhere to go
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+        return 1  # the output was cut short, as Python's own recipe reports it
 
 
 if __name__ == "__main__":

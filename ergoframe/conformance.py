@@ -63,7 +63,7 @@ def _letter_problem(dyn, duration=20.0, dt=0.005, K=10, seed=0, start=(0.5, 0.5)
 def _home_profile(name: str):
     """The profile whose settings the checks use for dynamics model ``name``: the built-in
     canvas profile when it has parameters for the model, else the first installed profile
-    that draws with it (a plugin package's own profile), else None."""
+    that draws with it, by name (a plugin package's own profile), else None."""
     from .profile import load_profile, profile_paths
 
     try:
@@ -72,7 +72,7 @@ def _home_profile(name: str):
             return canvas
     except ErgoframeError:
         pass
-    for robot in profile_paths():
+    for robot in sorted(profile_paths()):
         try:
             prof = load_profile(robot)
         except ErgoframeError:

@@ -4,14 +4,16 @@
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in BaxterSimParams (baxter_sim/backend.py).
 #
-# The drawing: a face needs ~400 canvas widths of line and a pen ~1/700 of the width
-# (DESIGN.md §2), so a 25 × 30 cm portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes
-# of planned drawing (~100 m of line). A pen with inertia (double integrator, turn radius
-# v²/a ≈ 13 mm) draws smooth strokes the arm can follow and brings out the eyes and nose
-# better than a velocity-controlled pen; the arm's limits still slow it to ~1.9× the plan
-# (time_scale in summary.json), so the simulated drawing lasts ~18 minutes, ~25 s of wall time.
+# The drawing: DESIGN.md §2 measured a recognisable face at ~360 canvas widths of line with a
+# pen 1/512 of the width; this draws ~400 widths with a pen ~1/700 of the width: a 25 × 30 cm
+# portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes of planned drawing (~100 m of
+# line). A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm) draws smooth
+# strokes the arm can follow and brings out the eyes and nose better than a velocity-
+# controlled pen; the arm's limits still slow it to ~1.9× the plan (time_scale in
+# summary.json), so the simulated drawing lasts ~18 minutes: ~20 s of simulation, ~35 s for
+# the whole command on two cores.
 name: baxter_sim
-description: Rethink Baxter in a PyBullet simulation drawing with a marker on a board (ink.png, camera.png).
+description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
   name: baxter_sim
   params:
@@ -21,7 +23,7 @@ backend:
       center: [0.82, -0.70, 0.25]
       normal: [-1.0, 0.0, 0.0]  # out of the board, toward the robot
       up: [0.0, 0.0, 1.0]
-    pen_length: 0.12            # marker tip past right_gripper along its z, m
+    pen_length: 0.12            # pen tip past right_gripper along its z, m
     pen_lift: 0.03
     pen_speed: 0.05
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²

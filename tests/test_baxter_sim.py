@@ -225,7 +225,9 @@ def test_contacts_tell_the_pen_from_the_gripper_it_is_merged_with():
     be = BaxterSimBackend(board_thickness=0.2)
     q0 = np.array(pipe.p.start_posture)
     tip, axis = pipe.arm.fk(q0)
-    for depth, gripper_touches in ((0.002, False), (0.13, True)):  # the finger pads sit ~115 mm behind the tip
+    # The finger pads start ~115 mm behind the tip, ~10.2 mm off the pen axis: at 114 mm only
+    # their edge touches (told from the 9 mm barrel by the distance to the axis); at 117 mm more.
+    for depth, gripper_touches in ((0.002, False), (0.05, False), (0.114, True), (0.117, True)):
         # A board whose front face is `depth` behind the tip along the pen, facing the pen.
         board = BaxterPipeline(BaxterParams(board={"center": (tip - depth * axis).tolist(), "normal": (-axis).tolist(),
                                                    "up": [0.0, 0.0, 1.0]})).board(SIZE)
@@ -235,6 +237,15 @@ def test_contacts_tell_the_pen_from_the_gripper_it_is_merged_with():
             force, others = w.contacts()
         assert force > 0.0
         assert others == (["right_wrist (gripper or fingers)"] if gripper_touches else []), (depth, others)
+
+
+def test_a_board_through_the_body_is_refused_before_the_simulation():
+    """The torso, head and other arm are one static base body; PyBullet reports no contacts
+    between static bodies, so the world refuses a board that cuts into it when it is built."""
+    pipe = BaxterPipeline(BaxterParams(board={"center": [0.05, 0.0, 0.3], "normal": [-1, 0, 0], "up": [0, 0, 1]}))
+    with pytest.raises(PlanningError, match=r"board cuts into Baxter's body"):
+        with SimWorld(BaxterSimBackend().world_config(0.0015), pipe.board(SIZE)):
+            pass
 
 
 def test_a_missing_urdf_or_mesh_names_the_path_and_the_package(tmp_path):

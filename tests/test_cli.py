@@ -224,12 +224,19 @@ def test_metric_final_recomputes_from_the_files(runs_N):
 
 
 def test_python_m_ergoframe_and_a_closed_pipe(tmp_path):
-    """`python -m ergoframe` is the command; a reader that leaves (`| true` reads nothing) is no error."""
+    """`python -m ergoframe` is the command; a reader that has gone (`| head`) gets no traceback,
+    only a one-line exit status 1 (the output was cut short)."""
+    import os
     import subprocess
     import sys
 
     r = subprocess.run([sys.executable, "-m", "ergoframe", "list"], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0 and r.stdout.startswith("controllers:")
-    r = subprocess.run(f'"{sys.executable}" -m ergoframe list | true; exit ${{PIPESTATUS[0]}}', shell=True,
-                       executable="/bin/bash", capture_output=True, text=True, cwd=tmp_path)
-    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the first write
+    try:
+        r = subprocess.run([sys.executable, "-m", "ergoframe", "list"], stdout=write, stderr=subprocess.PIPE,
+                           text=True, cwd=tmp_path)
+    finally:
+        os.close(write)
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "Exception" not in r.stderr, r.stderr

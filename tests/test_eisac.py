@@ -348,7 +348,7 @@ def test_the_python_path_adjoint_carries_a_heading_mirror(phik_N):
             raw = dyn.step(X[j], U[j], dt)
             X.append(dyn.reflect(raw, SIZE))
             if not (0 <= raw[0] <= SIZE[0] and 0 <= raw[1] <= SIZE[1]):
-                Fl[j] = EISAC.mirror_diagonal(dyn, raw, SIZE) if flips is None else flips
+                Fl[j] = EISAC.reflection_jacobian_diagonal(dyn, raw, SIZE) if flips is None else flips
         X = np.array(X)
         J = kern.horizon_cost_grad(np.ascontiguousarray(X[1:, :2]), 1, S_past, 1000, phik, basis.lam,
                                    1 / basis.h, basis.wx, basis.wy, 1000.0, *SIZE, 0.004, 0.004, 1.0, *work, G)
@@ -370,3 +370,5 @@ def test_the_python_path_adjoint_carries_a_heading_mirror(phik_N):
         fd = (cost(U + e)[0] - cost(U - e)[0]) / 2e-4 / dt
         assert V[j, 1] == pytest.approx(fd, rel=0.05)
         assert V_pen_only[j, 1] != pytest.approx(fd, rel=0.05)
+    # Just past the border (closer than the difference step) it is still the mirror's ±1.
+    assert list(EISAC.reflection_jacobian_diagonal(dyn, np.array([-1e-9, 0.1, 2.8]), SIZE)) == [-1.0, 1.0, -1.0]

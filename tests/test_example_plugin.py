@@ -45,14 +45,18 @@ def test_conformance_of_the_installed_dynamics(site, tmp_path):
     assert "0 failed" in r.stdout and "FAIL" not in r.stdout
 
 
-@pytest.mark.parametrize("controller, line", [
-    ("eisac", "PASS  controller:eisac:converges[unicycle]"),  # with the settings its profile ships
-    ("cfec", "PASS  controller:cfec:refuses_unsupported_dynamics"),  # CFEC cannot drive a nonlinear cart
-])
-def test_controller_conformance_covers_the_installed_cart(site, tmp_path, controller, line):
-    r = _ergoframe(site, "check", f"controller:{controller}", cwd=tmp_path)
+def test_controller_conformance_covers_the_installed_cart(site, tmp_path):
+    # E-iSAC's suite runs on the cart, with the settings its profile ships.
+    r = _ergoframe(site, "check", "controller:eisac", cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert line in r.stdout and "0 failed" in r.stdout
+    assert "PASS  controller:eisac:converges[unicycle]" in r.stdout and "0 failed" in r.stdout
+    # CFEC cannot drive a nonlinear cart, and says so naming both.
+    r = _ergoframe(site, "draw", "--robot", "unicycle_bot", "--controller", "cfec", "--out", tmp_path / "r",
+                   cwd=tmp_path)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "cfec" in err[0] and "unicycle" in err[0], r.stderr
+    assert not (tmp_path / "r").exists()
 
 
 def test_draws_a_recognisable_N_with_eisac(site, tmp_path):

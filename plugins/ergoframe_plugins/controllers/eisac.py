@@ -167,17 +167,31 @@ class EISAC(Controller):
         return None
 
     @staticmethod
-    def mirror_diagonal(dyn: Dynamics, raw: np.ndarray, size) -> np.ndarray:
-        """diag ∂reflect/∂x at a state that left the canvas, by central differences (exact,
-        ±1, for a mirror). The model's reflect() may mirror more than the pen and its
-        velocity (a cart's heading turns too); the adjoint must carry what it does."""
+    def reflection_jacobian_diagonal(dyn: Dynamics, raw: np.ndarray, size) -> np.ndarray:
+        """diag ∂reflect/∂x at a state that left the canvas (±1 for a mirror). The model's
+        reflect() may mirror more than the pen and its velocity (a cart's heading turns too);
+        the adjoint must carry what it does. Differences step outward along the pen axes, so
+        a pen just past the border stays on the reflected side; central elsewhere."""
         out = np.ones(len(raw))
+        outward = {}
+        for axis, i in enumerate(dyn.pen_index):
+            if raw[i] < 0.0:
+                outward[i] = -1.0
+            elif raw[i] > size[axis]:
+                outward[i] = 1.0
+        base = dyn.reflect(raw, size)
         for k in range(len(raw)):
             e = 1e-7 * max(1.0, abs(raw[k]))
-            up, down = raw.copy(), raw.copy()
-            up[k] += e
-            down[k] -= e
-            out[k] = round((dyn.reflect(up, size)[k] - dyn.reflect(down, size)[k]) / (2 * e), 6)
+            up = raw.copy()
+            if k in outward:
+                up[k] += outward[k] * e
+                d = (dyn.reflect(up, size)[k] - base[k]) / (outward[k] * e)
+            else:
+                down = raw.copy()
+                up[k] += e
+                down[k] -= e
+                d = (dyn.reflect(up, size)[k] - dyn.reflect(down, size)[k]) / (2 * e)
+            out[k] = round(d, 6)  # a mirror's ±1 exactly, as the compiled path has
         return out
 
     # -- planning -------------------------------------------------------------------------
@@ -388,7 +402,7 @@ class EISAC(Controller):
                 if not np.isfinite(X[j + 1]).all():
                     self._nonfinite(i + w * (j + 1), dt, N)
                 if any(not 0.0 <= raw[ip[axis]] <= size[axis] for axis in (0, 1)):
-                    Fl[j] = self.mirror_diagonal(dyn, raw, size)  # the adjoint must see it
+                    Fl[j] = self.reflection_jacobian_diagonal(dyn, raw, size)  # the adjoint must see it
             return X, np.ascontiguousarray(dyn.pen(X[1:]), dtype=float)
 
         x = xs[0].copy()

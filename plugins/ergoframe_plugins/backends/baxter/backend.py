@@ -25,6 +25,8 @@ __all__ = ["BaxterBackend", "BaxterPipeline", "BaxterParams", "StreamStopped"]
 
 Vec3 = tuple[float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
+PATH_SEARCH_SECONDS = 0.1  # tracking error: the tip is matched to the plan within ± this of its time
+MIN_PATH_SEARCH = 5  # … and at least this many plan samples either side
 
 
 class StreamStopped(ErgoframeError):
@@ -180,8 +182,10 @@ class BaxterPipeline:
         plan3 = motion.board.points(xy)
         at = motion.board.points(np.c_[np.interp(s, t, xy[:, 0]), np.interp(s, t, xy[:, 1])])
         e_time = np.linalg.norm(P - at, axis=1)
-        # The tip is searched for within ±0.1 s of plan around where the timing puts it.
-        window = max(5, int(np.ceil(0.1 / max(float(np.median(np.diff(t))), 1e-6)))) if len(t) > 1 else 5
+        # The tip is searched for within ±PATH_SEARCH_SECONDS of plan around where the timing
+        # puts it (the timing error is a few ms; a wider window can find a crossing stroke).
+        h = float(np.median(np.diff(t))) if len(t) > 1 else PATH_SEARCH_SECONDS
+        window = max(MIN_PATH_SEARCH, int(np.ceil(PATH_SEARCH_SECONDS / max(h, 1e-6))))
         e_path = _distance_to_path(P, plan3, np.searchsorted(t, s), window)
         lim = self.limits
         usage = {name: float(np.max(np.abs(arr) / bound)) if len(arr) else 0.0 for name, arr, bound in
@@ -215,19 +219,22 @@ def motion_summary(motion: Motion, ev: dict[str, Any], res: StreamResult) -> dic
     }
 
 
-def _distance_to_path(P: np.ndarray, path: np.ndarray, idx: np.ndarray, window: int = 40) -> np.ndarray:
-    """Distance of each point to the polyline ``path`` near its planned index (± window)."""
+def _distance_to_path(P: np.ndarray, path: np.ndarray, idx: np.ndarray, window: int = 40,
+                      chunk: int = 8192) -> np.ndarray:
+    """Distance of each point to the polyline ``path`` near its planned index (± window),
+    ``chunk`` points at a time so memory stays bounded on long drawings."""
     n = len(path)
-    if len(P) == 0:
-        return np.zeros(0)
+    out = np.zeros(len(P))
     offs = np.arange(-window, window)
-    i0 = np.clip(idx[:, None] + offs[None, :], 0, n - 2)
-    a, b = path[i0], path[i0 + 1]
-    ab = b - a
-    u = np.clip(np.einsum("kij,kij->ki", P[:, None, :] - a, ab) / np.maximum(np.einsum("kij,kij->ki", ab, ab), 1e-18),
-                0.0, 1.0)
-    d = np.linalg.norm(a + u[..., None] * ab - P[:, None, :], axis=2)
-    return d.min(axis=1)
+    for c0 in range(0, len(P), chunk):
+        Pc = P[c0:c0 + chunk]
+        i0 = np.clip(idx[c0:c0 + chunk, None] + offs[None, :], 0, n - 2)
+        a, b = path[i0], path[i0 + 1]
+        ab = b - a
+        u = np.clip(np.einsum("kij,kij->ki", Pc[:, None, :] - a, ab)
+                    / np.maximum(np.einsum("kij,kij->ki", ab, ab), 1e-18), 0.0, 1.0)
+        out[c0:c0 + chunk] = np.linalg.norm(a + u[..., None] * ab - Pc[:, None, :], axis=2).min(axis=1)
+    return out
 
 
 class BaxterBackend(Backend):

@@ -131,8 +131,9 @@ CHECK_SHARE = (0.95, 0.9, 0.85)  # velocity, acceleration, jerk
 CHECK_STEP = 1e-3  # s: the reference is checked on this grid, whatever the control rate
 MAX_REPAIRS = 15
 # s: TOPP-RA's gridpoints are at least this far apart along s (every knot of a coarser path).
-# Well inside the smoothing window (~0.05 s), so the timing hardly changes, and the check
-# above catches what happens between gridpoints; long drawings solve several times faster.
+# Well inside the smoothing window (~0.075 s with the default limits), so the timing hardly
+# changes, and the check above catches what happens between gridpoints; long drawings solve
+# several times faster.
 GRID_STEP = 0.02
 
 
@@ -174,7 +175,7 @@ class TimeLaw:
         # of the knots in its two neighbouring grid intervals.
         m = max(1, int(round(grid_step / h)))
         idx = np.unique(np.r_[np.arange(0, len(Q), m), len(Q) - 1])
-        self.s_k = knots[idx]
+        self.s_grid = knots[idx]
         span = np.minimum.reduceat(cap, idx)  # knots idx[j] … idx[j+1]-1
         span = np.minimum(span[:-1], cap[idx[1:]]) if len(idx) > 1 else span  # … and idx[j+1]
         self.cap = np.minimum(np.r_[span[:1], span], np.r_[span, span[-1:]]) if len(idx) > 1 else cap[idx]
@@ -193,19 +194,19 @@ class TimeLaw:
                 return tuple(out)
 
         cons = [_Cap(V_SHARE * lim.velocity), tp.constraint.JointAccelerationConstraint(A_SHARE * lim.acceleration)]
-        algo = tp.algorithm.TOPPRA(cons, self.path, gridpoints=self.s_k, parametrizer="ParametrizeConstAccel")
+        algo = tp.algorithm.TOPPRA(cons, self.path, gridpoints=self.s_grid, parametrizer="ParametrizeConstAccel")
         _, sd, _ = algo.compute_parameterization(0.0, 0.0)
         if sd is None or not np.all(np.isfinite(sd)):
             raise PlanningError("no timing within the joint limits exists for this path")
         sd = np.maximum(sd, 0.0)
         sd[0] = sd[-1] = 0.0
-        ds = np.diff(self.s_k)
+        ds = np.diff(self.s_grid)
         dtau = 2.0 * ds / np.maximum(sd[:-1] + sd[1:], 1e-12)
         self.sd = sd
         self.u = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)  # s̈, constant per interval
         self.tau = np.concatenate([[0.0], np.cumsum(dtau)])
         # ∫ s dt at the knots, for the window average.
-        seg = self.s_k[:-1] * dtau + sd[:-1] * dtau ** 2 / 2 + self.u * dtau ** 3 / 6
+        seg = self.s_grid[:-1] * dtau + sd[:-1] * dtau ** 2 / 2 + self.u * dtau ** 3 / 6
         self.cum = np.concatenate([[0.0], np.cumsum(seg)])
         self.duration = float(self.tau[-1] + self.width)
 
@@ -215,10 +216,10 @@ class TimeLaw:
         tc = np.clip(t, 0.0, tau[-1])
         i = np.clip(np.searchsorted(tau, tc, side="right") - 1, 0, n - 2)
         d = tc - tau[i]
-        s0, v0, a = self.s_k[i], self.sd[i], self.u[i]
+        s0, v0, a = self.s_grid[i], self.sd[i], self.u[i]
         s = s0 + v0 * d + 0.5 * a * d ** 2
         v = v0 + a * d
-        integ = self.cum[i] + s0 * d + v0 * d ** 2 / 2 + a * d ** 3 / 6 + self.s_k[-1] * np.maximum(t - tau[-1], 0.0)
+        integ = self.cum[i] + s0 * d + v0 * d ** 2 / 2 + a * d ** 3 / 6 + self.s_grid[-1] * np.maximum(t - tau[-1], 0.0)
         inside = (t > 0.0) & (t < tau[-1])
         return s, np.where(inside, v, 0.0), np.where(inside, a, 0.0), integ
 
@@ -233,7 +234,7 @@ class TimeLaw:
     def joints(self, t: np.ndarray):
         """s, q, q̇, q̈ and the jerk at times t."""
         s, sd, sdd, sddd = self.state(t)
-        s = np.clip(s, 0.0, self.s_k[-1])
+        s = np.clip(s, 0.0, self.s_grid[-1])
         spl = self.path.cspl
         q, d1, d2, d3 = spl(s), spl(s, 1), spl(s, 2), spl(s, 3)
         qd = d1 * sd[:, None]
@@ -259,8 +260,8 @@ class TimeLaw:
         for a, b in zip(edges[::2], edges[1::2]):
             worst = float(r[a:b].max())
             lo, hi = self.state(np.array([tc[a] - w, tc[b - 1] + w]))[0]
-            i0, i1 = np.searchsorted(self.s_k, [lo, hi])
-            i0, i1 = max(i0 - 1, 0), min(i1 + 1, len(self.s_k))
+            i0, i1 = np.searchsorted(self.s_grid, [lo, hi])
+            i0, i1 = max(i0 - 1, 0), min(i1 + 1, len(self.s_grid))
             f = float(np.clip(0.97 / np.sqrt(worst), 0.5, 0.95))
             self.cap[i0:i1] = np.minimum(self.cap[i0:i1], (f * self.sd[i0:i1]) ** 2)
         self._solve()
@@ -294,7 +295,7 @@ def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,
     ticks = int(np.ceil(law.duration / dt - 1e-9))
     tt = np.arange(ticks + 1) * dt
     s, q, qd, qdd, _ = law.joints(tt)
-    q[-1], s[-1] = Q[-1], law.s_k[-1]
+    q[-1], s[-1] = Q[-1], law.s_grid[-1]
     for a in (qd, qdd):
         a[0] = a[-1] = 0.0
     inner = (tc > law.width) & (tc < law.duration - law.width)

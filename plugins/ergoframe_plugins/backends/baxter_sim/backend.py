@@ -135,8 +135,9 @@ class _Simulation:
         self.n = p.physics_substeps
         self.h = pipe.dt / self.n
         self.ink = InkGrid(job.size, job.pen_width)
-        T = motion.board.T  # canvas origin and axes in the base frame, as plain tuples
-        self.frame = tuple(tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
+        T = motion.board.T  # the canvas frame in the base frame, as plain tuples for send()
+        self.canvas_origin, self.canvas_x, self.canvas_y, self.canvas_normal = (
+            tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
         q0 = np.array(p.start_posture)
         world.reset_arm(q0)
         self.q_sim = [world.joints()[0]]
@@ -156,15 +157,16 @@ class _Simulation:
         tau = (np.arange(1, n + 1) * self.h)[:, None]
         targets = (q + qd * tau + 0.5 * qdd * tau * tau).tolist()
         rates = (qd + qdd * tau).tolist()
-        (ox, oy, oz), (rx, ry, rz), (ux, uy, uz), (nx, ny, nz) = self.frame
+        (ox, oy, oz), (rx, ry, rz) = self.canvas_origin, self.canvas_x
+        (ux, uy, uz), (nx, ny, nz) = self.canvas_y, self.canvas_normal
         Lx, Ly = self.size
         reach, m = self.p.ink_reach, self.p.board_margin
         for i in range(n):
             w.command(targets[i], rates[i])
             w.step()
             # Plain floats here: this runs at the physics rate, where numpy's overhead shows.
-            tip, axis = w.tip_and_axis()
-            tx, ty, tz = tip
+            at = w.tip_and_axis()
+            tx, ty, tz = at[0]
             dx, dy, dz = tx - ox, ty - oy, tz - oz
             x, y = dx * rx + dy * ry + dz * rz, dx * ux + dy * uy + dz * uz
             # Height above the simulated surface (press_depth in front of the planned plane).
@@ -173,7 +175,7 @@ class _Simulation:
             # inside the drawing area.
             on = above <= reach and -m <= x <= Lx + m and -m <= y <= Ly + m
             self.ink.add((x, y), on)
-            force, others = w.contacts(tip, axis)
+            force, others = w.contacts(at)
             if others:
                 self.other_links.update(others)
             self.step_phase.append(phase)

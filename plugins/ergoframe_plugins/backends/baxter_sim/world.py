@@ -5,12 +5,14 @@ the arm; its tip is a sphere whose contact is made compliant (``tip_stiffness``)
 tip is. The board is a static box whose front face lies ``press_depth`` in front of the plane
 the planner drew on, so position control presses the tip into it by about that much.
 Collisions: robot links against the board only (self-collision off, as on the real arm's
-planner); the finger boxes end 18–33 mm past the gripper, well behind the pen tip.
+planner); the finger boxes end ~5 mm past the gripper, ~115 mm behind the pen tip (measured).
 Only the drawing arm moves: the other arm, the head and the fingers are welded at their zero
 posture (fixed joints), which is what their servos held anyway, and PyBullet merges every
 fixed link into its parent, so the pen is part of the ``<side>_wrist`` body and the robot has
 seven links: each physics step costs ~24 µs instead of ~180 µs (Featherstone's cost grows with
 the links and motors). The tip is the wrist frame times the URDF's fixed offset to the pen tip.
+The merged base (torso, head, other arm) is static, and PyBullet makes no contacts between two
+static bodies, so a board that cuts into it is refused when the world is built.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ergoframe.errors import PluginError, UsageError
+from ergoframe.errors import PlanningError, PluginError, UsageError
 
 from ..baxter.kinematics import JOINTS, pen_tip_placement, urdf_path
 from ..baxter.motion import Board
@@ -34,6 +36,10 @@ __all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepar
 PEN_LINK = "pen"
 PEN_BODY_RADIUS = 0.009  # a whiteboard marker's barrel, m
 TIP_CLEARANCE = 0.015  # the barrel's collision ends this far behind the tip: only the tip touches
+# A wrist contact is the pen's within this of its barrel (the finger pads start ~10.2 mm off
+# the pen axis, the barrel's surface is at 9 mm) and from 2 mm past the tip to the gripper.
+PEN_CONTACT_TOLERANCE = 0.0005
+PEN_TIP_TOLERANCE = 0.002
 
 
 def pybullet_module():
@@ -209,6 +215,9 @@ class SimWorld:
         p.changeDynamics(self.robot, self.pen_link, contactStiffness=cfg.tip_stiffness,
                          contactDamping=cfg.tip_damping, lateralFriction=0.2, physicsClientId=c)
         self._make_board()
+        if p.getClosestPoints(self.robot, self.board, 0.0, linkIndexA=-1, physicsClientId=c):
+            raise PlanningError("the board cuts into Baxter's body (torso, head or the other arm): move "
+                                "backend.params.board.center away from the robot")
 
     def _make_board(self) -> None:
         p, cfg, c = self.p, self.cfg, self.client
@@ -268,27 +277,25 @@ class SimWorld:
                 (R[0] * ax + R[1] * ay + R[2] * az, R[3] * ax + R[4] * ay + R[5] * az,
                  R[6] * ax + R[7] * ay + R[8] * az))
 
-    def contacts(self, tip=None, axis=None) -> tuple[float, list[str]]:
+    def contacts(self, at=None) -> tuple[float, list[str]]:
         """(normal force of the pen on the board, N; names of other robot parts touching it).
 
         The pen shares the wrist body with the gripper, so a wrist contact counts as the pen's
-        only where it lies on the pen: within the pen's length behind the tip, near its axis.
-        ``tip``/``axis``: the current tip_and_axis(), if the caller has it.
+        only where it lies on the pen: between the tip and the gripper, on the barrel.
+        ``at``: the current ``tip_and_axis()``, if the caller has it.
         """
         pts = self.p.getContactPoints(self.robot, self.board, physicsClientId=self.client)
         if not pts:
             return 0.0, []
         force, others = 0.0, set()
-        if tip is None:
-            tip, axis = self.tip_and_axis()
-        (tx, ty, tz), (ax, ay, az) = tip, axis
-        reach, radius = self.cfg.pen_length, PEN_BODY_RADIUS + 0.002
+        (tx, ty, tz), (ax, ay, az) = at if at is not None else self.tip_and_axis()
+        reach, radius = self.cfg.pen_length, PEN_BODY_RADIUS + PEN_CONTACT_TOLERANCE
         for pt in pts:
             if pt[3] == self.pen_link:
                 vx, vy, vz = pt[5][0] - tx, pt[5][1] - ty, pt[5][2] - tz
                 back = -(vx * ax + vy * ay + vz * az)  # distance behind the tip along the pen
                 rx, ry, rz = vx + back * ax, vy + back * ay, vz + back * az
-                if -0.002 <= back <= reach and rx * rx + ry * ry + rz * rz <= radius * radius:
+                if -PEN_TIP_TOLERANCE <= back <= reach and rx * rx + ry * ry + rz * rz <= radius * radius:
                     force += pt[9]
                     continue
                 others.add(f"{self.link_name(pt[3])} (gripper or fingers)")
@@ -297,6 +304,8 @@ class SimWorld:
         return force, sorted(others)
 
     def link_name(self, link: int) -> str:
+        if link < 0:
+            return "base (torso, head, other arm)"
         return self.p.getJointInfo(self.robot, link, physicsClientId=self.client)[12].decode()
 
     # -- camera ------------------------------------------------------------------------------
