@@ -129,6 +129,7 @@ class Motion:
 V_SHARE, A_SHARE, J_SHARE = 0.9, 0.7, 0.5
 CHECK_SHARE = (0.95, 0.9, 0.85)  # velocity, acceleration, jerk
 CHECK_STEP = 1e-3  # s: the reference is checked on this grid, whatever the control rate
+CHECK_CHUNK = 65536  # check samples evaluated at a time (bounded memory)
 MAX_REPAIRS = 15
 # s: TOPP-RA's gridpoints are at least this far apart along s (every knot of a coarser path).
 # Well inside the smoothing window (~0.075 s with the default limits), so the timing hardly
@@ -245,11 +246,13 @@ class TimeLaw:
     def check(self):
         """Check-grid times and each sample's largest use of CHECK_SHARE of a limit."""
         tc = np.append(np.arange(0.0, self.duration, CHECK_STEP), self.duration)
-        _, _, qd, qdd, jerk = self.joints(tc)
         lim = self.limits
-        r = np.max(np.maximum.reduce([np.abs(qd) / (CHECK_SHARE[0] * lim.velocity),
-                                      np.abs(qdd) / (CHECK_SHARE[1] * lim.acceleration),
-                                      np.abs(jerk) / (CHECK_SHARE[2] * lim.jerk)]), axis=1)
+        r = np.empty(len(tc))
+        for a in range(0, len(tc), CHECK_CHUNK):  # a long drawing has millions of check samples
+            _, _, qd, qdd, jerk = self.joints(tc[a:a + CHECK_CHUNK])
+            r[a:a + CHECK_CHUNK] = np.max(np.maximum.reduce([np.abs(qd) / (CHECK_SHARE[0] * lim.velocity),
+                                                             np.abs(qdd) / (CHECK_SHARE[1] * lim.acceleration),
+                                                             np.abs(jerk) / (CHECK_SHARE[2] * lim.jerk)]), axis=1)
         return tc, r
 
     def repair(self, tc: np.ndarray, r: np.ndarray) -> None:

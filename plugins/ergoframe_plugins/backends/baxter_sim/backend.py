@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from array import array
 import warnings
 
 import cv2
@@ -142,10 +143,11 @@ class _Simulation:
         world.reset_arm(q0)
         self.q_sim = [world.joints()[0]]
         self.tip_sim = [world.tip()]
-        self.step_phase: list[int] = []
-        self.step_on: list[bool] = []
-        self.step_force: list[float] = []
-        self.step_height: list[float] = []
+        # One entry per physics step (≈ 335 000 in the default run): compact typed arrays.
+        self.step_phase = array("b")
+        self.step_on = array("b")
+        self.step_force = array("d")
+        self.step_height = array("d")
         self.other_links: set[str] = set()
         self.frames: list[np.ndarray] = []
         total = len(motion.stacked()["t"])
@@ -213,9 +215,9 @@ class _Simulation:
         cxy, height = motion.board.canvas(tip_sim)
         above = height - p.press_depth
 
-        ph = np.array(self.step_phase)
-        on = np.array(self.step_on, bool)
-        force = np.array(self.step_force)
+        ph = np.frombuffer(self.step_phase, np.int8)
+        on = np.frombuffer(self.step_on, np.int8).astype(bool)
+        force = np.frombuffer(self.step_force, float)
         drawing = ph == PHASES.index("draw")
         draw_steps = int(drawing.sum())
         on_share = float(on[drawing].mean()) if draw_steps else 0.0
@@ -230,7 +232,7 @@ class _Simulation:
         if 1.0 - on_share > p.max_off_board:
             warns.append(f"the pen was off the board for {100 * (1 - on_share):.1f}% of the drawing "
                          f"({off_seconds:.2f} s of {draw_seconds:.2f} s, longest gap {gap:.2f} s; tip up to "
-                         f"{float(np.max(np.array(self.step_height)[drawing])) * 1e3:.1f} mm above the board), more "
+                         f"{float(np.max(np.frombuffer(self.step_height, float)[drawing])) * 1e3:.1f} mm above the board), more "
                          f"than max_off_board = {100 * p.max_off_board:g}%")
         if max_force > p.max_contact_force:
             over = float(np.mean(force > p.max_contact_force))

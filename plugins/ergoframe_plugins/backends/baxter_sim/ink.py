@@ -7,6 +7,8 @@ strokes overlap, as a marker's does.
 """
 from __future__ import annotations
 
+from array import array
+
 import cv2
 import numpy as np
 
@@ -30,24 +32,24 @@ class InkGrid:
         self.thickness = max(1, int(round(pen_width * self.scale * SUPER)))
         self._hi = np.full((self.H * SUPER, self.W * SUPER), 255, np.uint8)
         self.image = np.full((self.H, self.W), 255, np.uint8)
-        self._xy: list[np.ndarray] = []
-        self._on: list[bool] = []
+        self._xy = array("d")  # x0, y0, x1, y1, …: one sample per physics step, compact
+        self._on = array("b")
         self._drawn = 0  # samples already rasterised
         self.steps_on = 0
 
     def add(self, xy: np.ndarray, on: bool) -> None:
         """One physics step: the tip's canvas position and whether it touches the board."""
-        self._xy.append(np.asarray(xy, float)[:2])
+        self._xy.extend((float(xy[0]), float(xy[1])))
         self._on.append(bool(on))
         self.steps_on += bool(on)
 
     def flush(self) -> np.ndarray:
         """Rasterise the samples added since the last flush; returns the grid."""
-        n = len(self._xy)
+        n = len(self._on)
         a = max(0, self._drawn - 1)  # keep the last drawn sample: segments join up
         if n - a >= 1:
-            xy = np.array(self._xy[a:n])
-            on = np.array(self._on[a:n])
+            xy = np.frombuffer(self._xy, float)[2 * a:2 * n].reshape(-1, 2).copy()  # no live view: adds resize
+            on = np.frombuffer(self._on, np.int8)[a:n].astype(bool)
             pts = np.stack([xy[:, 0] * self.scale, self.H - xy[:, 1] * self.scale], 1) * SUPER
             edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
             polys = []
