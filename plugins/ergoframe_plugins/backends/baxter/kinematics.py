@@ -220,7 +220,7 @@ class ArmModel:
         model = pin.buildReducedModel(full, lock, pin.neutral(full))
         grip = model.getFrameId(f"{side}_gripper")
         g = model.frames[grip]
-        place = g.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, pen_length]))
+        place = pin.SE3(pen_tip_placement(side, pen_length))  # in the frame of joint <side>_w2
         self.tip = model.addFrame(pin.Frame("pen_tip", g.parentJoint, grip, place, pin.FrameType.OP_FRAME))
         self.model, self.data = model, model.createData()
         self.joint_names = tuple(arm)
