@@ -144,8 +144,8 @@ class _Simulation:
         self.q_sim = [world.joints()[0]]
         self.tip_sim = [world.tip()]
         # One entry per physics step (≈ 335 000 in the default run): compact typed arrays.
+        # Whether the tip touched the board is self.ink.touched, in the same order.
         self.step_phase = array("b")
-        self.step_on = array("b")
         self.step_force = array("d")
         self.step_height = array("d")
         self.other_links: set[str] = set()
@@ -181,11 +181,10 @@ class _Simulation:
             if others:
                 self.other_links.update(others)
             self.step_phase.append(phase)
-            self.step_on.append(on)
             self.step_force.append(force)
             self.step_height.append(above)
         self.q_sim.append(w.joints()[0])
-        self.tip_sim.append(w.tip())
+        self.tip_sim.append(np.array(at[0]))  # the last substep's tip: the state at this tick
         if k in self.frame_ticks:
             self.frames.append(self.camera_image(self.p.camera.frame_width,
                                                  max(2, round(self.p.camera.frame_width * self.p.camera.height
@@ -216,7 +215,7 @@ class _Simulation:
         above = height - p.press_depth
 
         ph = np.frombuffer(self.step_phase, np.int8)
-        on = np.frombuffer(self.step_on, np.int8).astype(bool)
+        on = self.ink.touched
         force = np.frombuffer(self.step_force, float)
         drawing = ph == PHASES.index("draw")
         draw_steps = int(drawing.sum())

@@ -35,13 +35,20 @@ class InkGrid:
         self._xy = array("d")  # x0, y0, x1, y1, …: one sample per physics step, compact
         self._on = array("b")
         self._drawn = 0  # samples already rasterised
-        self.steps_on = 0
 
     def add(self, xy: np.ndarray, on: bool) -> None:
         """One physics step: the tip's canvas position and whether it touches the board."""
         self._xy.extend((float(xy[0]), float(xy[1])))
         self._on.append(bool(on))
-        self.steps_on += bool(on)
+
+    @property
+    def touched(self) -> np.ndarray:
+        """Per sample added: did the tip touch the board (bool array, a copy)."""
+        return np.frombuffer(self._on, np.int8).astype(bool)
+
+    @property
+    def steps_on(self) -> int:
+        return int(self.touched.sum())
 
     def flush(self) -> np.ndarray:
         """Rasterise the samples added since the last flush; returns the grid."""
