@@ -9,6 +9,15 @@ from .errors import ErgoframeError
 
 _EPILOG = "Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60\n  ergoframe list"
 
+# The library names its Python parameters in errors (ergoframe.errors.param); this is the one
+# place that says which flag sets each, so the user reads "--duration", not "duration".
+FLAGS = {
+    "robot": "--robot", "image": "--image", "text": "--text", "sample": "--sample",
+    "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
+    "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed",
+    "backend_params": "--backend-param", "out": "--out", "grid": "--grid", "run_dir": "RUN_DIR",
+}
+
 
 def _positive_float(name):
     def parse(text):
@@ -35,7 +44,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(backend=None) -> argparse.ArgumentParser:
+    """The parser; ``backend`` (a Backend class) adds the flags it declares to ``draw``."""
     ap = _Parser(prog="ergoframe", description="Visual input to drawing motion by ergodic control.",
                                  epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     from . import __version__
@@ -45,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("draw", help="plan an ergodic drawing and execute it on a robot",
                        description="Plan an ergodic drawing and execute it. Defaults come from the robot profile; "
-                       "with no source the profile's built-in sample (a portrait) is drawn.")
+                       "with no source the profile's built-in sample (a portrait) is drawn.",
+                       epilog="A backend may add flags for its own parameters: they are listed by "
+                       "'ergoframe draw --robot NAME --help'.")
     d.add_argument("--robot", default="canvas", help="robot profile: a name (see 'ergoframe list') or a .yaml path")
     src = d.add_mutually_exclusive_group()
     src.add_argument("--image", metavar="FILE", help="PNG/JPEG/BMP/TIFF image to draw")
@@ -61,21 +73,20 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
     d.add_argument("--backend-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the profile's backend.params (YAML value), repeatable")
-    d.add_argument("--gui", action="store_true", help="simulation backends: show the GUI "
-                   "(= --backend-param gui=true; needs a display)")
-    d.add_argument("--frames", type=_int("--frames"), metavar="N",
-                   help="simulation backends: also write an N-frame animation (= --backend-param frames=N)")
+    if backend is not None:
+        _add_backend_flags(d, backend)
     d.add_argument("--out", metavar="DIR", help="run directory (default ergoframe-runs/<time>-…)")
     d.add_argument("--quiet", "-q", action="store_true", help="no progress bar, print only the run directory")
 
     sub.add_parser("list", help="list installed controllers, dynamics models, backends and robots")
 
     r = sub.add_parser("reproduce", help="the paper's experiment grid: figures, table and claims",
-                       description="Draw the letter N and the portrait with cfec, eisac and pto on the single "
-                       "and double integrator (and the portrait with eisac on damped_spring), then write the "
-                       "paper's figures, table.md and claims.json into --out.")
+                       description="Draw the paper's experiment grid (images × controllers × dynamics models, as "
+                       "listed in ergoframe/paper_grid.yaml or --grid FILE), then write the paper's figures, "
+                       "table.md and claims.json into --out.")
     r.add_argument("--out", metavar="DIR", default="ergoframe-reproduce", help="output directory")
-    r.add_argument("--duration", type=_positive_float("--duration"), default=60.0, help="seconds per drawing")
+    r.add_argument("--duration", type=_positive_float("--duration"), help="seconds per drawing (grid default: 60)")
+    r.add_argument("--grid", metavar="FILE.yaml", help="another experiment grid of the same shape")
     r.add_argument("--quiet", "-q", action="store_true", help="print only the output directory")
 
     e = sub.add_parser("export", help="re-execute an existing run on another robot, without planning",
@@ -109,6 +120,46 @@ def _progress(quiet: bool):
     return update, bar
 
 
+def _add_backend_flags(d: argparse.ArgumentParser, backend) -> None:
+    """A flag for each parameter the backend lists in ``cli_params``: ``--frames N`` sets
+    backend.params.frames, as ``--backend-param frames=N`` would. Help and type come from the
+    backend's Params; a name that would shadow a core flag is left to --backend-param."""
+    taken = {o for a in d._actions for o in a.option_strings}
+    fields = backend.Params.model_fields
+    for name in getattr(backend, "cli_params", ()):
+        flag = "--" + name.replace("_", "-")
+        if name not in fields or flag in taken:
+            continue
+        info = fields[name]
+        text = f"{backend.name}: {info.description or name} (= --backend-param {name}=…)"
+        kind = info.annotation
+        if kind is bool:
+            d.add_argument(flag, dest=f"backend:{name}", action="store_true", default=None, help=text)
+        else:
+            parse = _int(flag) if kind is int else _positive_float(flag) if kind is float else str
+            d.add_argument(flag, dest=f"backend:{name}", type=parse, default=None, help=text,
+                           metavar="N" if kind is int else "X" if kind is float else "VALUE")
+
+
+def _backend_class(argv: list[str]):
+    """Phase one of the draw command line: the backend of the chosen --robot, whose declared
+    flags phase two adds. None when there is no draw command or it names no usable profile
+    (draw() then reports that)."""
+    command = argv[0] if argv and not argv[0].startswith("-") else None
+    if command not in (None, "draw"):
+        return None
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--robot", default="canvas")
+    a, _ = pre.parse_known_args([x for x in argv[1 if command else 0:] if x not in ("-h", "--help")])
+    from . import registry
+    from .profile import load_profile
+
+    try:
+        return registry.load("backend", load_profile(a.robot).backend.name)
+    except ErgoframeError:
+        return None
+
+
 def _backend_params(a) -> dict:
     import yaml
 
@@ -123,10 +174,9 @@ def _backend_params(a) -> dict:
             out[key.strip()] = yaml.safe_load(value)
         except yaml.YAMLError:
             raise UsageError(f"--backend-param {key}: {value!r} is not a YAML value") from None
-    if a.gui:
-        out["gui"] = True
-    if a.frames is not None:
-        out["frames"] = a.frames
+    for dest, value in vars(a).items():  # the backend's own flags
+        if dest.startswith("backend:") and value is not None:
+            out[dest.split(":", 1)[1]] = value
     return out
 
 
@@ -142,13 +192,13 @@ def cmd_draw(a) -> int:
     finally:
         if bar is not None:
             bar.close()
-    s = res.summary
+    s = res.run.summary
     if a.quiet:
         print(res.out)
     else:
-        print(f"drew {s['source']} with {s['controller']} + {s['dynamics']} on {s['robot']}: "
-              f"ε = {s['metric_final']:.4g} (uniform ink: {s['metric_uniform']:.4g}), "
-              f"planned in {s['plan_seconds']:.2f} s")
+        print(f"drew {s.source} with {s.controller} + {s.dynamics} on {s.robot}: "
+              f"ε = {s.metric_final:.4g} (uniform ink: {s.metric_uniform:.4g}), "
+              f"planned in {s.plan_seconds:.2f} s")
         print(f"run written to {res.out}  (open drawing.png and report.png)")
     return 0
 
@@ -180,13 +230,10 @@ def cmd_list(a) -> int:
 
 
 def cmd_reproduce(a) -> int:
-    from .errors import UsageError
     from .reproduce import reproduce
 
-    if not a.duration > 0:
-        raise UsageError(f"--duration must be a number of seconds > 0. Got {a.duration:g} instead.")
     say = None if a.quiet else (lambda msg: print(msg, flush=True))
-    out = reproduce(a.out, duration=a.duration, progress=say)
+    out = reproduce(a.out, duration=a.duration, progress=say, grid=a.grid)
     print(out if a.quiet else f"figures, table.md and claims.json written to {out}")
     return 0
 
@@ -222,15 +269,16 @@ def cmd_check(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser(_backend_class(argv))
     a = ap.parse_args(argv)
     if a.command is None:
-        a = ap.parse_args(["draw", *(argv or [])])
+        a = ap.parse_args(["draw", *argv])
     try:
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
                 "reproduce": cmd_reproduce}[a.command](a)
     except ErgoframeError as exc:
-        print(f"ergoframe: error: {exc}", file=sys.stderr)
+        print(f"ergoframe: error: {exc.render(FLAGS)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("ergoframe: interrupted", file=sys.stderr)

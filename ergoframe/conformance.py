@@ -282,9 +282,6 @@ def _dynamics_checks(name: str) -> Iterator[Check]:
 
 
 # -- backends and robots ---------------------------------------------------------------------
-CONTRACT = ("summary.json", "trajectory.csv", "target.png", "metric.csv", "drawing.png", "report.png")
-
-
 def _robot_checks(robot: str) -> Iterator[Check]:
     """A short real run with the profile; the run directory must meet the contract."""
     state: dict = {}
@@ -301,30 +298,26 @@ def _robot_checks(robot: str) -> Iterator[Check]:
         return state["res"]
 
     def contract():
+        from .run import Run
+
         res = run()
-        names = {p.name for p in res.out.iterdir()}
-        missing = set(CONTRACT) - names
-        assert not missing, f"the run directory lacks {sorted(missing)}"
+        try:  # every contract file there, summary.json valid against the schema's model
+            Run.open(res.out)
+        except ErgoframeError as exc:
+            raise AssertionError(str(exc)) from None
         head = (res.out / "trajectory.csv").read_text().split("\n", 1)[0]
         assert head.startswith("t,x,y"), f"trajectory.csv must start with t,x,y, got {head!r}"
-        for key in ("robot", "controller", "dynamics", "duration", "dt", "coefficients", "canvas",
-                    "metric_final", "plan_seconds"):
-            assert key in res.summary, f"summary.json lacks {key}"
 
     def recomputes():
-        import cv2
+        from .run import Run, uniform_path
 
-        res = run()
-        s = res.summary
-        tr = np.loadtxt(res.out / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
-        t, xy = tr[:, 0], tr[:, 1:3]
-        tu = np.linspace(t[0], t[-1], max(len(t), 2000))
-        xy = np.stack([np.interp(tu, t, xy[:, 0]), np.interp(tu, t, xy[:, 1])], 1)
-        dens = 1 - cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
-        b = Basis(s["coefficients"], (s["canvas"]["width"], s["canvas"]["height"]))
-        eps = b.metric(b.c_k(xy), b.phi_k(dens))
-        assert abs(eps - s["metric_final"]) <= 0.03 * s["metric_final"], \
-            f"metric_final {s['metric_final']:.5g} does not recompute ({eps:.5g})"
+        run_ = Run.open(run().out)
+        s = run_.summary
+        tr = run_.trajectory()
+        b = Basis(s.coefficients, s.size)
+        eps = b.metric(b.c_k(uniform_path(tr.t, tr.xy)), b.phi_k(run_.density()))
+        assert abs(eps - s.metric_final) <= 0.03 * s.metric_final, \
+            f"metric_final {s.metric_final:.5g} does not recompute ({eps:.5g})"
 
     yield Check("robot", robot, "writes_the_run_contract", contract)
     yield Check("robot", robot, "metric_recomputes_from_files", recomputes)

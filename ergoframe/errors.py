@@ -2,13 +2,42 @@
 
 A user mistake is an :class:`ErgoframeError`: the CLI prints its one-line message and exits
 with :attr:`exit_code` (2 for usage errors, 1 otherwise) instead of showing a traceback.
+
+The library speaks in terms of its Python parameters: a message built with :func:`param`
+(``f"{param('duration')} must be > 0"``) reads "duration must be > 0" as ``str(exc)``, and a
+front end renders it in its own terms, e.g. ``exc.render({"duration": "--duration"})``.
 """
+from __future__ import annotations
+
+import re
+from typing import Mapping
+
+_MARK = "\x1f"  # ASCII unit separator: never part of a real message
+_PARAM = re.compile(f"{_MARK}([A-Za-z_][A-Za-z0-9_]*){_MARK}")
+
+
+def param(name: str) -> str:
+    """``name`` marked as a Python parameter inside an error message (see the module doc)."""
+    return f"{_MARK}{name}{_MARK}"
 
 
 class ErgoframeError(Exception):
     """Base class; the message is one line that names the problem."""
 
     exit_code = 1
+
+    def render(self, names: Mapping[str, str] | None = None) -> str:
+        """The message with each marked parameter called ``names[param]`` (default: its own name)."""
+        names = names or {}
+        return _PARAM.sub(lambda m: names.get(m.group(1), m.group(1)), super().__str__())
+
+    @property
+    def params(self) -> tuple[str, ...]:
+        """The Python parameters the message speaks of, in order."""
+        return tuple(_PARAM.findall(super().__str__()))
+
+    def __str__(self) -> str:
+        return self.render()
 
 
 class UsageError(ErgoframeError, ValueError):

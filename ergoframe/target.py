@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from .basis import Basis
-from .errors import InputError, UsageError
+from .errors import InputError, UsageError, param
 
 __all__ = ["Target", "load_image", "render_text", "load_sample", "sample_names", "CONTRASTS"]
 
@@ -72,7 +72,7 @@ def render_text(text: str, aspect: float = 1.0, height_px: int = 512, fill: floa
     """Black text on white with OpenCV's Hershey duplex font, centred, its ink filling
     ``fill`` of the frame. A literal ``\\n`` in the text starts a new line."""
     if not text or not text.strip():
-        raise UsageError("--text: the text is empty; give at least one character")
+        raise UsageError(f"{param('text')} is empty; give at least one character")
     lines = text.replace("\\n", "\n").splitlines() or [text]
     font, scale = cv2.FONT_HERSHEY_DUPLEX, 4.0
     thickness = 14  # bold strokes at this scale: a letter with a body to fill
@@ -108,7 +108,7 @@ def load_sample(name: str) -> np.ndarray:
 
         close = difflib.get_close_matches(name, names, n=1)
         hint = f" Did you mean '{close[0]}'?" if close else ""
-        raise UsageError(f"--sample: no sample named '{name}'. Valid samples: {', '.join(names)}.{hint}")
+        raise UsageError(f"{param('sample')}: no sample named '{name}'. Valid samples: {', '.join(names)}.{hint}")
     with resources.as_file(resources.files("ergoframe.samples") / f"{name}.png") as p:
         return load_image(p)
 
@@ -122,7 +122,7 @@ def adjust_contrast(grey: np.ndarray, mode: str = "auto") -> np.ndarray:
     ``auto``. ``none``: the raw image.
     """
     if mode not in CONTRASTS:
-        raise UsageError(f"contrast: '{mode}' is not a contrast mode. Valid modes: {', '.join(CONTRASTS)}")
+        raise UsageError(f"{param('contrast')}: '{mode}' is not a contrast mode. Valid modes: {', '.join(CONTRASTS)}")
     g = np.asarray(grey, dtype=float)
     if mode == "none":
         return g

@@ -11,19 +11,17 @@ import pytest
 import yaml
 
 from ergoframe.basis import Basis
-from ergoframe.draw import draw, uniform_path
+from ergoframe.draw import draw
 from ergoframe.errors import InputError, ProfileError, UsageError
 from ergoframe.export import export
 from ergoframe.profile import load_profile
-from ergoframe.rundir import RunDir, read_csv
+from ergoframe.run import CONTRACT, RunDir, read_csv, uniform_path
 from ergoframe_plugins.backends.gcode import GcodeBackend
 
 try:
     from test_gcode import SHIPPED, check_path, check_program, run_gcode, svg_strokes
 except ImportError:  # tests/ imported as a package
     from tests.test_gcode import SHIPPED, check_path, check_program, run_gcode, svg_strokes
-
-CONTRACT = ("summary.json", "trajectory.csv", "target.png", "metric.csv", "drawing.png", "report.png")
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +37,7 @@ def _xy(run: Path) -> np.ndarray:
 
 
 def _recomputed_metric(run: Path) -> float:
-    """ε from the files alone (DESIGN.md §6): trajectory.csv, target.png and summary.json."""
+    """ε from the files alone (the run contract): trajectory.csv, target.png and summary.json."""
     s = json.loads((run / "summary.json").read_text())
     tr = read_csv(run / "trajectory.csv")
     density = 1.0 - cv2.imread(str(run / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
@@ -131,6 +129,12 @@ def test_incomplete_run_dir(canvas_run, tmp_path, missing):
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
 
 
+def _edit_summary(run: Path, change) -> None:
+    s = json.loads((run / "summary.json").read_text())
+    change(s)
+    (run / "summary.json").write_text(json.dumps(s))
+
+
 @pytest.mark.parametrize("edit, error, match", [
     (lambda run: (run / "trajectory.csv").write_text("t,x,y\n0,0.1,0.1\n"), InputError, r"1 sample\(s\)"),
     (lambda run: (run / "trajectory.csv").write_text("t,x\n0,0.1\n1,0.2\n"), InputError, r"missing column\(s\) y"),
@@ -141,8 +145,10 @@ def test_incomplete_run_dir(canvas_run, tmp_path, missing):
     (lambda run: (run / "trajectory.csv").write_text("t,x,y\n0,0.1,0.1\n1,0.9,0.1\n"), InputError,
      r"sample 1 \(0.9, 0.1\) m lies outside the run's 0.18 × 0.2 m canvas"),
     (lambda run: (run / "summary.json").write_text("{"), InputError, r"summary.json: not valid JSON"),
-    (lambda run: (run / "summary.json").write_text(json.dumps({"canvas": {"width": 0.18}})), InputError,
-     r"missing field 'canvas.height'"),
+    (lambda run: _edit_summary(run, lambda s: s["canvas"].pop("height")), InputError,
+     r"summary.json: missing field 'canvas.height'"),
+    (lambda run: _edit_summary(run, lambda s: s.update(coefficients=500)), InputError,
+     r"summary.json: field 'coefficients' must be a whole number between 1 and 200; got 500"),
     (lambda run: (run / "target.png").write_bytes(b"not a png"), InputError, r"target.png: not a readable image"),
 ])
 def test_bad_run_files(canvas_run, tmp_path, edit, error, match):
@@ -158,7 +164,7 @@ def test_bad_run_files(canvas_run, tmp_path, edit, error, match):
 def test_no_such_run_and_out_is_the_run(canvas_run, tmp_path):
     with pytest.raises(InputError, match=r"no such run directory"):
         export(tmp_path / "nope", "plotter")
-    with pytest.raises(UsageError, match=r"is the run being exported"):
+    with pytest.raises(UsageError, match=r"^out .*: is the run being exported"):
         export(canvas_run, "plotter", out=canvas_run)
 
 

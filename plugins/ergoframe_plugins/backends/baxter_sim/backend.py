@@ -90,6 +90,7 @@ class BaxterSimBackend(Backend):
 
     name = "baxter_sim"
     Params = BaxterSimParams
+    cli_params = ("gui", "frames")  # `ergoframe draw --robot baxter_sim --gui --frames N`
 
     def pipeline(self) -> BaxterPipeline:
         return BaxterPipeline(self.params)

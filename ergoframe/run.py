@@ -1,0 +1,567 @@
+"""The run directory: its typed settings and summary, the writer and the reader.
+
+A run directory holds the contract files (:data:`CONTRACT`) every backend leaves behind, plus
+the backend's own files. It is written whole or not at all: files go into a hidden sibling
+directory, each written to a temporary name and renamed, and the directory is renamed into
+place only when the run succeeded (:class:`RunDir`). :func:`write_contract` writes the contract
+files; :meth:`Run.open` reads a run back, validated, for ``export``, ``reproduce``, conformance
+and any other tool.
+
+``summary.json`` is described by :class:`Summary`, whose JSON Schema ships with the package
+(:data:`SCHEMA_PATH`, see :func:`summary_schema`). Units: SI (m, s, rad) unless a key says
+otherwise; every key's description in the schema ends with its unit in brackets ([1]:
+dimensionless, [-]: not a quantity). Unit-suffix rule: a key carries no unit suffix when its
+unit is SI or none; a suffix names any other unit (``_mm``, ``_n`` in backend keys). Keys that
+carried an SI suffix before the schema existed keep their names (``path_length_m``,
+``plan_seconds``, ``export_offset_m``), because other tools read them.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import shutil
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic.json_schema import SkipJsonSchema
+
+from . import __version__, render
+from .errors import ErgoframeError, InputError, OutputError, PlanningError, UsageError, param
+from .profile import MAX_COEFFICIENTS
+
+__all__ = ["CONTRACT", "SCHEMA_VERSION", "SCHEMA_PATH", "MAX_STEPS", "Settings", "Summary", "CanvasSize",
+           "Run", "Trajectory", "RunDir", "write_contract", "summary_schema", "uniform_path", "likeness",
+           "read_csv", "write_atomic"]
+
+# The files every run directory holds, whatever the backend.
+CONTRACT = ("summary.json", "trajectory.csv", "target.png", "metric.csv", "drawing.png", "report.png")
+SCHEMA_VERSION = 1
+SCHEMA_FILE = "summary.schema.json"
+SCHEMA_PATH = Path(__file__).with_name(SCHEMA_FILE)
+MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
+METRIC_ROWS = 3000  # metric.csv rows at most
+MAX_SUMMARY_BYTES = 16 * 2**20  # a summary.json larger than this is not one ergoframe wrote
+MAX_SEED = 2**63 - 1  # seeds fit a signed 64-bit integer (numpy, other languages)
+
+
+def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
+    """A field whose description ends with its unit, as every summary key's does."""
+    return Field(default, description=f"{description} [{unit}]", **kw)
+
+
+# -- models --------------------------------------------------------------------------------
+class Settings(BaseModel):
+    """What a run was asked to do: the profile's draw defaults with the caller's overrides.
+
+    Built by :meth:`resolve` from ``draw()``'s arguments (a bad value is a :class:`UsageError`
+    naming the parameter) and read back from summary.json, whose keys these are.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    controller: str = _q("controller plugin (registry name)", "-")
+    dynamics: str = _q("dynamics plugin (registry name)", "-")
+    duration: float = _q("seconds of drawing", "s", gt=0, allow_inf_nan=False)
+    dt: float = _q("control period", "s", gt=0, allow_inf_nan=False)
+    coefficients: int = _q("K, Fourier coefficients per axis", "1", ge=1, le=MAX_COEFFICIENTS)
+    seed: int = _q("random seed (the start direction)", "1", ge=0, le=MAX_SEED)
+    controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
+                                           default_factory=dict)
+
+    @model_validator(mode="after")
+    def _steps(self) -> "Settings":
+        if self.dt > self.duration:
+            raise UsageError(f"{param('dt')} ({self.dt:g} s) must not exceed {param('duration')} "
+                             f"({self.duration:g} s)")
+        if self.duration / self.dt > MAX_STEPS:
+            raise UsageError(f"{param('duration')} / {param('dt')} is {self.duration / self.dt:.3g} steps; "
+                             f"at most {MAX_STEPS:,} are allowed: raise {param('dt')} or shorten "
+                             f"{param('duration')}")
+        return self
+
+    @classmethod
+    def resolve(cls, defaults: Any, **given: Any) -> "Settings":
+        """The settings from ``given`` values, each None taken from ``defaults`` (a profile's
+        ``draw`` section). A bad value raises a UsageError that names its parameter."""
+        values = {k: getattr(defaults, k) if v is None else v for k, v in given.items()}
+        try:
+            return cls.model_validate(values)
+        except ValidationError as exc:
+            raise _user_error(cls, exc) from None
+
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+class CanvasSize(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    width: float = _q("drawing area width", "m", gt=0, allow_inf_nan=False)
+    height: float = _q("drawing area height", "m", gt=0, allow_inf_nan=False)
+
+
+class Summary(Settings):
+    """summary.json: what was drawn, with what, and how well. Backends add keys of their own
+    (allowed; their names and units are the backend's)."""
+
+    model_config = ConfigDict(extra="allow", title="ergoframe run summary (summary.json)")
+
+    schema_version: int = _q(f"version of this schema; 0: a run written before summary.json had one "
+                             f"(same keys)", "-", 0, ge=0, le=SCHEMA_VERSION)
+    robot: str = _q("robot profile name", "-")
+    profile: str = _q("path of the robot profile file", "-")
+    backend: str = _q("backend plugin (registry name)", "-")
+    source: str = _q("what was drawn: an image path, text:TEXT or sample:NAME", "-")
+    canvas: CanvasSize = _q("the drawing area (canvas frame: origin bottom-left, x right, y up)", "-")
+    pen_width: float = _q("width of the line the pen leaves", "m", gt=0, allow_inf_nan=False)
+    metric_final: float = _q("ε, the ergodic metric of the executed path (c_k and φ_k are "
+                             "coefficients of densities on the canvas, hence the unit)", "1/m²",
+                             ge=0, allow_inf_nan=False)
+    metric_uniform: float = _q("ε of uniform ink over the canvas, for scale", "1/m²", ge=0, allow_inf_nan=False)
+    likeness: float = _q("Pearson correlation of the path's blurred time density and the target",
+                         "1", ge=-1, le=1, allow_inf_nan=False)
+    path_length_m: float = _q("length of the pen-down path", "m", ge=0, allow_inf_nan=False)
+    ink_coverage: float = _q("path length × pen width / canvas area", "1", ge=0, allow_inf_nan=False)
+    ink_fraction: float = _q("share of drawing.png's pixels that are dark", "1", ge=0, le=1, allow_inf_nan=False)
+    plan_seconds: float = _q("wall-clock time the controller took to plan", "s", ge=0, allow_inf_nan=False)
+    samples: int = _q("rows of trajectory.csv", "1", ge=0)
+    dynamics_params: dict[str, Any] = _q("the dynamics model's parameters (units: its Params)", "-")
+    plan_info: dict[str, Any] = _q("what the controller reports about its plan", "-")
+    ergoframe_version: str = _q("version of ergoframe that wrote the run", "-")
+    python: str = _q("Python version that wrote the run", "-")
+    # Written by export only (a run re-executed on another robot).
+    exported_from: str | SkipJsonSchema[None] = _q("export: the run directory the path came from", "-", None)
+    export_scale: float | SkipJsonSchema[None] = _q("export: uniform scale from the run's canvas to this one",
+                                                    "1", None, gt=0, allow_inf_nan=False)
+    export_offset_m: list[float] | SkipJsonSchema[None] = _q(
+        "export: offset (x, y) of the scaled drawing on this canvas", "m", None, min_length=2, max_length=2)
+
+    @property
+    def size(self) -> tuple[float, float]:
+        return (self.canvas.width, self.canvas.height)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object summary.json holds: what a reader looks for first, then the other
+        fields, then the backend's keys; export's keys only when set."""
+        d = self.model_dump(mode="json")
+        for key in ("exported_from", "export_scale", "export_offset_m"):
+            if d.get(key) is None:
+                d.pop(key, None)
+        first = ("schema_version", "robot", "profile", "backend", "controller", "dynamics", "source")
+        return {**{k: d.pop(k) for k in first}, **d}
+
+
+def summary_schema() -> dict[str, Any]:
+    """The JSON Schema of summary.json, generated from :class:`Summary` (what is shipped as
+    :data:`SCHEMA_PATH`; regenerate that file with ``write_schema()`` when the model changes)."""
+    schema = Summary.model_json_schema(mode="serialization")
+    # Required: every key the writer always writes (export's keys only when exporting).
+    schema["required"] = [k for k in schema["properties"] if not k.startswith("export")]
+    doc = (__doc__ or "").split("``summary.json`` is described", 1)[1]
+    unit_rule = doc[doc.index("Units:"):].strip()
+    schema["description"] = " ".join(f"{schema.get('description', '')} {unit_rule}".replace("``", "'").split())
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+            "$id": f"urn:ergoframe:run-summary:{SCHEMA_VERSION}", **schema}
+
+
+def write_schema(path: Path = SCHEMA_PATH) -> None:
+    path.write_text(json.dumps(summary_schema(), indent=2, ensure_ascii=False) + "\n")
+
+
+# -- validation messages -------------------------------------------------------------------
+_UNIT_WORDS = {"s": "seconds", "m": "metres"}
+
+
+def _field_at(model: type[BaseModel], loc: tuple) -> Any:
+    info = None
+    for part in loc:
+        if not (isinstance(model, type) and issubclass(model, BaseModel)) or part not in model.model_fields:
+            return None
+        info = model.model_fields[part]
+        model = info.annotation
+    return info
+
+
+def _requirement(info) -> str:
+    """What a field must be, from its type, unit and bounds: 'a number of seconds > 0'."""
+    unit = (info.description or "").rpartition("[")[2].rstrip("]")
+    kind = "a whole number" if info.annotation is int else "a number"
+    if unit in _UNIT_WORDS:
+        kind += f" of {_UNIT_WORDS[unit]}"
+    b = {}
+    for m in info.metadata:
+        for key in ("gt", "ge", "lt", "le"):
+            if getattr(m, key, None) is not None:
+                b[key] = getattr(m, key)
+    if "ge" in b and "le" in b:
+        return f"{kind} between {b['ge']:g} and {b['le']:g}"
+    parts = [f"{sym} {b[key]:g}" for key, sym in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤")) if key in b]
+    return " ".join([kind, " and ".join(parts)]).strip()
+
+
+def _shown(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else repr(v) if isinstance(v, str) else str(v)
+
+
+def _user_error(model: type[BaseModel], exc: ValidationError) -> ErgoframeError:
+    err = exc.errors()[0]
+    raised = (err.get("ctx") or {}).get("error")
+    if isinstance(raised, ErgoframeError):
+        return raised
+    loc = err.get("loc", ())
+    info = _field_at(model, loc) if loc else None
+    name = ".".join(map(str, loc))
+    if info is None:
+        return UsageError(f"{param(name) if name.isidentifier() else name}: {err.get('msg', 'invalid')}")
+    return UsageError(f"{param(name)} must be {_requirement(info)}. Got {_shown(err.get('input'))} instead.")
+
+
+def _file_error(path: Path, model: type[BaseModel], exc: ValidationError) -> InputError:
+    """One line naming the file and the field."""
+    errs = exc.errors()
+    err = errs[0]
+    more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
+    raised = (err.get("ctx") or {}).get("error")
+    loc = err.get("loc", ())
+    field = ".".join(map(str, loc))
+    if isinstance(raised, ErgoframeError):
+        return InputError(f"{path}: {raised}{more}")
+    if err.get("type") == "missing":
+        return InputError(f"{path}: missing field '{field}'{more}")
+    info = _field_at(model, loc)
+    if info is not None and err.get("type") not in ("dict_type", "model_type", "list_type"):
+        what = f"must be {_requirement(info)}" if info.annotation in (int, float) else err.get("msg", "is invalid")
+    else:
+        what = err.get("msg", "is invalid")
+    return InputError(f"{path}: field '{field}' {what}; got {err.get('input')!r}{more}")
+
+
+def _nonfinite(obj: Any, where: str = "") -> str | None:
+    """The key path of the first non-finite number in a JSON value, or None."""
+    if isinstance(obj, float):
+        return where if not math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, (list, tuple)):
+        items = enumerate(obj)
+    else:
+        return None
+    for k, v in items:
+        bad = _nonfinite(v, f"{where}.{k}" if where else str(k))
+        if bad is not None:
+            return bad
+    return None
+
+
+# -- the path ------------------------------------------------------------------------------
+def uniform_path(t: np.ndarray, xy: np.ndarray, min_samples: int = 2000) -> np.ndarray:
+    """The path sampled uniformly in time, at least ``min_samples`` points along its straight
+    segments: c_k is a time average of the line the pen draws, not of a few vertices."""
+    if len(t) < 2:
+        return xy
+    uniform = np.allclose(np.diff(t), t[1] - t[0], rtol=1e-6, atol=1e-12)
+    if uniform and len(t) >= min_samples:
+        return xy
+    tu = np.linspace(t[0], t[-1], max(len(t), min_samples))
+    return np.stack([np.interp(tu, t, xy[:, 0]), np.interp(tu, t, xy[:, 1])], 1)
+
+
+def likeness(xy: np.ndarray, density: np.ndarray, size, n: int = 64, sigma: float = 1.5) -> float:
+    """Pearson correlation of the blurred time density of the path and the target at n px wide."""
+    Lx, Ly = size
+    H = max(8, int(round(n * Ly / Lx)))
+    hist, _, _ = np.histogram2d(Ly - xy[:, 1], xy[:, 0], bins=[H, n], range=[[0, Ly], [0, Lx]])
+    a = cv2.GaussianBlur(hist.astype(float), (0, 0), sigma)
+    b = cv2.GaussianBlur(cv2.resize(density, (n, H), interpolation=cv2.INTER_AREA), (0, 0), sigma)
+    a, b = a.ravel() - a.mean(), b.ravel() - b.mean()
+    den = np.linalg.norm(a) * np.linalg.norm(b)
+    return float(a @ b / den) if den > 0 else 0.0
+
+
+# -- the writer ----------------------------------------------------------------------------
+def write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+class RunDir:
+    """Context manager: ``with RunDir(out) as run: run.write_json(...)``; on success the
+    directory appears at ``out``, on an exception nothing is left behind."""
+
+    def __init__(self, out: str | Path):
+        self.out = Path(out).absolute()
+        self.tmp: Path | None = None
+
+    def __enter__(self) -> "RunDir":
+        if self.out.exists():
+            if not self.out.is_dir():
+                raise OutputError(f"{param('out')} {self.out}: exists and is not a directory")
+            if any(self.out.iterdir()) and not (self.out / "summary.json").exists():
+                raise OutputError(f"{param('out')} {self.out}: is a non-empty directory that is not an "
+                                  "ergoframe run; choose a new path")
+        parent = self.out.parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=parent))
+        except OSError as exc:
+            raise OutputError(f"{param('out')} {self.out}: cannot write there ({exc.strerror or exc})") from None
+        return self
+
+    def __exit__(self, exc_type, exc_value, tb) -> bool:
+        assert self.tmp is not None
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        try:
+            if self.out.exists():  # replacing an earlier run: swap, then drop the old one
+                old = self.out.with_name(f".{self.out.name}.old")
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(self.out, old)
+                os.replace(self.tmp, self.out)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(self.tmp, self.out)
+        except OSError as exc:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise OutputError(f"{param('out')} {self.out}: cannot move the run into place ({exc})") from None
+        return False
+
+    def path(self, name: str) -> Path:
+        assert self.tmp is not None, "use RunDir as a context manager"
+        return self.tmp / name
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        p = self.path(name)
+        write_atomic(p, data)
+        return p
+
+    def write_json(self, name: str, obj) -> Path:
+        return self.write_bytes(name, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+
+    def write_csv(self, name: str, columns: dict[str, np.ndarray], fmt: str = "%.9g") -> Path:
+        names = list(columns)
+        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+        if not np.isfinite(data).all():
+            raise OutputError(f"{name}: refusing to write non-finite values")
+        buf = io.StringIO()
+        buf.write(",".join(names) + "\n")
+        np.savetxt(buf, data, delimiter=",", fmt=fmt)
+        return self.write_bytes(name, buf.getvalue().encode())
+
+    def write_png(self, name: str, img: np.ndarray) -> Path:
+        ok, enc = cv2.imencode(".png", img)
+        if not ok:
+            raise OutputError(f"{name}: PNG encoding failed")
+        return self.write_bytes(name, enc.tobytes())
+
+    def write_file(self, name: str, writer: Callable[[Path], Any]) -> Path:
+        """``writer(tmp_path)`` writes the file; it is renamed into place afterwards."""
+        p = self.path(name)
+        tmp = p.with_name(f".{p.stem}.tmp{p.suffix}")
+        writer(tmp)
+        os.replace(tmp, p)
+        return p
+
+
+def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds: float,
+                   provenance: dict[str, Any] | None = None) -> Summary:
+    """Write the contract files of a run whose backend returned ``ex`` (an Execution);
+    ``provenance`` sets export's keys. Returns the summary written."""
+    profile, target, basis = job.profile, job.target, job.problem.basis
+    size = basis.size
+    t, xy = np.asarray(ex.t, float), np.asarray(ex.xy, float)
+    if not (np.isfinite(t).all() and np.isfinite(xy).all()):
+        raise PlanningError("the executed path has non-finite samples")
+    xy_u = uniform_path(t, xy)
+    phik = job.problem.phik
+    ck = basis.c_k(xy_u)
+    metric_final = basis.metric(ck, phik)
+
+    stride = max(1, int(np.ceil(len(xy_u) / METRIC_ROWS)))
+    at = np.unique(np.concatenate([np.arange(0, len(xy_u), stride), [len(xy_u) - 1]]))
+    t_u = np.linspace(t[0], t[-1], len(xy_u))
+    eps = basis.running_metric(xy_u, phik, at)
+
+    cols = {"t": t, "x": xy[:, 0], "y": xy[:, 1], **ex.columns}
+    if ex.pen_down is not None and "pen" not in cols:
+        cols["pen"] = np.asarray(ex.pen_down, dtype=float)
+    run.write_csv("trajectory.csv", cols)
+    run.write_csv("metric.csv", {"t": t_u[at], "metric": eps})
+    run.write_png("target.png", target.png())
+    drawing = render.ink(xy, size, job.pen_width, pen_down=ex.pen_down)
+    run.write_png("drawing.png", drawing)
+    recon = basis.reconstruct(ck, 256, max(1, round(256 * size[1] / size[0])))
+    title = (f"{profile.name}: {target.source}, {settings.controller} + {settings.dynamics}, K = {basis.K}, "
+             f"{settings.duration:g} s, ε = {metric_final:.3g}")
+    run.write_file("report.png", lambda p: render.report(
+        p, target.png(), t, xy, size, job.pen_width, recon, t_u[at], eps, title, ex.pen_down))
+
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    if ex.pen_down is not None:
+        seg = seg[np.asarray(ex.pen_down[1:], bool)]
+    path_length = float(seg.sum())
+    values = {
+        "schema_version": SCHEMA_VERSION,
+        "robot": profile.name,
+        "profile": profile.source,
+        "backend": profile.backend.name,
+        "controller": settings.controller,
+        "dynamics": settings.dynamics,
+        "source": target.source,
+        "duration": settings.duration,
+        "dt": settings.dt,
+        "coefficients": basis.K,
+        "canvas": {"width": size[0], "height": size[1]},
+        "pen_width": job.pen_width,
+        "seed": settings.seed,
+        "metric_final": metric_final,
+        "metric_uniform": basis.metric(basis.phi_k(np.ones_like(target.density)), phik),
+        "likeness": likeness(xy_u, target.density, size),
+        "path_length_m": path_length,
+        "ink_coverage": path_length * job.pen_width / (size[0] * size[1]),
+        "ink_fraction": float(np.mean(drawing < 128)),
+        "plan_seconds": plan_seconds,
+        "samples": int(len(t)),
+        "controller_params": settings.controller_params,
+        "dynamics_params": job.dynamics.get_params(),
+        "plan_info": plan.info,
+        "ergoframe_version": __version__,
+        "python": platform.python_version(),
+        **(provenance or {}),
+        **ex.summary,  # the backend's own keys
+    }
+    bad = _nonfinite(values)
+    if bad is not None:
+        raise OutputError(f"summary.json: refusing to write the non-finite value of '{bad}'")
+    try:
+        summary = Summary.model_validate(values)
+    except ValidationError as exc:  # a backend reported a core key wrongly
+        raise OutputError(str(_file_error(Path("summary.json"), Summary, exc))) from None
+    run.write_json("summary.json", summary.to_json())
+    return summary
+
+
+# -- the reader ----------------------------------------------------------------------------
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
+    return {h: body[:, i] for i, h in enumerate(head)}
+
+
+def _read_table(path: Path, needed: tuple[str, ...]) -> dict[str, np.ndarray]:
+    try:
+        cols = read_csv(path)
+    except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise InputError(f"{path}: not a numeric CSV with a header row ({first})") from None
+    missing = [c for c in needed if c not in cols]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; found {', '.join(cols) or 'none'}")
+    bad = [c for c in cols if not np.isfinite(cols[c]).all()]
+    if bad:
+        raise InputError(f"{path}: column {bad[0]} has non-finite values")
+    return cols
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """trajectory.csv: the executed pen path (canvas metres) and the backend's columns."""
+
+    t: np.ndarray
+    xy: np.ndarray
+    pen_down: np.ndarray | None
+    columns: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Run:
+    """A run directory read back: ``Run.open(path)`` validates summary.json against
+    :class:`Summary` and checks that every contract file is there; the other files are read
+    (and checked) when asked for. Every problem is an InputError naming the file and field."""
+
+    path: Path
+    summary: Summary
+
+    @classmethod
+    def open(cls, path: str | Path) -> "Run":
+        path = Path(path).absolute()
+        if not path.is_dir():
+            raise InputError(f"{path}: no such run directory")
+        for name in CONTRACT:
+            if not (path / name).is_file():
+                raise InputError(f"{path}: no {name}, so this is not a complete ergoframe run directory")
+        return cls(path=path, summary=_read_summary(path / "summary.json"))
+
+    @property
+    def size(self) -> tuple[float, float]:
+        return self.summary.size
+
+    @property
+    def settings(self) -> Settings:
+        """The settings the run was drawn with."""
+        return Settings.model_validate(self.summary.model_dump(include=set(Settings.model_fields)))
+
+    def trajectory(self) -> Trajectory:
+        path = self.path / "trajectory.csv"
+        cols = _read_table(path, ("t", "x", "y"))
+        n = len(cols["t"])
+        if n < 2:
+            raise InputError(f"{path}: {n} sample(s); a drawing needs at least 2")
+        if np.any(np.diff(cols["t"]) < 0):
+            raise InputError(f"{path}: column t must not decrease")
+        pen = cols["pen"] > 0.5 if "pen" in cols else None
+        return Trajectory(t=cols["t"], xy=np.column_stack([cols["x"], cols["y"]]), pen_down=pen, columns=cols)
+
+    def metric(self) -> tuple[np.ndarray, np.ndarray]:
+        """metric.csv: ε of the path so far, (t, ε)."""
+        cols = _read_table(self.path / "metric.csv", ("t", "metric"))
+        return cols["t"], cols["metric"]
+
+    def target_grey(self) -> np.ndarray:
+        """target.png as grey levels in [0, 1] (dark = dense)."""
+        grey = cv2.imread(str(self.path / "target.png"), cv2.IMREAD_GRAYSCALE)
+        if grey is None:
+            raise InputError(f"{self.path / 'target.png'}: not a readable image")
+        return grey.astype(float) / 255.0
+
+    def density(self) -> np.ndarray:
+        """The target density the controller saw, as target.png stores it."""
+        return 1.0 - self.target_grey()
+
+
+def _read_summary(path: Path) -> Summary:
+    size = path.stat().st_size
+    if size > MAX_SUMMARY_BYTES:
+        raise InputError(f"{path}: {size:,} bytes; a summary.json is at most {MAX_SUMMARY_BYTES:,}")
+
+    def constant(name):
+        raise ValueError(f"{name} is not a JSON number")
+
+    try:
+        obj = json.loads(path.read_text(), parse_constant=constant)
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise InputError(f"{path}: not valid JSON ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+                         ) from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{path}: must be a JSON object")
+    bad = _nonfinite(obj)
+    if bad is not None:
+        raise InputError(f"{path}: field '{bad}' is not a finite number")
+    try:
+        return Summary.model_validate(obj, strict=True)
+    except ValidationError as exc:
+        if any(e.get("loc") == ("schema_version",) and e["type"] == "less_than_equal" for e in exc.errors()):
+            raise InputError(f"{path}: schema_version {obj.get('schema_version')} is newer than this ergoframe "
+                             f"reads ({SCHEMA_VERSION}); upgrade ergoframe") from None
+        raise _file_error(path, Summary, exc) from None
