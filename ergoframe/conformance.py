@@ -333,6 +333,15 @@ def _backend_checks(name: str) -> Iterator[Check]:
                 profiles.append(robot)
         except ErgoframeError:
             continue
+    cls = registry.load("backend", name)
+
+    def declared_flags():
+        fields = cls.Params.model_fields
+        names = tuple(getattr(cls, "cli_params", ()))
+        unknown = [n for n in names if n not in fields]
+        assert not unknown, f"cli_params names {unknown}, which are not fields of {cls.Params.__name__}"
+
+    yield Check("backend", name, "cli_params_are_params", declared_flags)
     if not profiles:
         def no_profile():
             raise AssertionError(f"no installed robot profile uses backend '{name}'; ship one to check it")

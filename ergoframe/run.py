@@ -202,9 +202,10 @@ def _requirement(info) -> str:
         for key in ("gt", "ge", "lt", "le"):
             if getattr(m, key, None) is not None:
                 b[key] = getattr(m, key)
+    num = {k: str(v) if isinstance(v, int) else f"{v:g}" for k, v in b.items()}
     if "ge" in b and "le" in b:
-        return f"{kind} between {b['ge']:g} and {b['le']:g}"
-    parts = [f"{sym} {b[key]:g}" for key, sym in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤")) if key in b]
+        return f"{kind} between {num['ge']} and {num['le']}"
+    parts = [f"{sym} {num[key]}" for key, sym in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤")) if key in b]
     return " ".join([kind, " and ".join(parts)]).strip()
 
 

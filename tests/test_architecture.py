@@ -1,5 +1,6 @@
 """The core knows no concrete plugin, no CLI library and no terminal I/O (STYLE.md)."""
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -27,7 +28,19 @@ def test_core_module_imports_no_plugin_or_front_end(path):
 
 
 def test_importing_the_core_loads_no_plugin():
-    code = ("import sys, ergoframe, ergoframe.draw, ergoframe.registry, ergoframe.profile;"
+    code = ("import sys, ergoframe, ergoframe.draw, ergoframe.registry, ergoframe.profile, ergoframe.run,"
+            " ergoframe.export, ergoframe.reproduce, ergoframe.conformance;"
             "print(sorted(m for m in sys.modules if m.startswith(('ergoframe_plugins', 'tqdm', 'argparse'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_core_modules_speak_no_flags():
+    """Only the front end names command-line flags; the core names its parameters."""
+    for path in CORE.glob("*.py"):
+        if path.name in FRONT_END:
+            continue
+        text = path.read_text()
+        code = re.sub(r'"""[\s\S]*?"""', "", text)  # docstrings may mention the CLI
+        found = re.findall(r"""["'][^"'\n]*--[a-z][a-z-]*""", code)
+        assert not found, f"{path.name} names flags: {found}"
