@@ -107,7 +107,7 @@ Claim = Annotated[Union[Extreme, Ratio, Reduction], Field(discriminator="kind")]
 class Grid(_Strict):
     """An experiment grid: what ``reproduce`` draws and the claims it judges."""
 
-    robot: str = "canvas"
+    robot: str = Field(description="robot profile every cell is drawn with")
     duration: float = Field(60.0, gt=0, description="seconds per drawing")
     images: dict[str, dict[str, str]] = Field(min_length=1, description="name: draw() source keywords")
     controllers: list[str] = Field(min_length=1)

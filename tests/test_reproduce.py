@@ -51,3 +51,45 @@ def test_reproduce_writes_figures_table_and_claims(tmp_path):
     # a cell's ε in the table is the run's own summary, recomputable from its files
     s = json.loads((out / "runs" / "N-cfec-single_integrator" / "summary.json").read_text())
     assert f"{s['metric_final']:.3g}" in table
+
+
+def test_the_grid_is_data_and_reproduce_names_no_plugin(tmp_path):
+    """What is drawn comes from a grid file; reproduce.py itself names no controller,
+    dynamics model or backend."""
+    from pathlib import Path
+
+    from ergoframe import registry
+    from ergoframe.reproduce import load_grid
+
+    grid = load_grid()
+    assert [c.key for c in grid.cells][:3] == ["N-cfec-single_integrator", "N-eisac-single_integrator",
+                                              "N-pto-single_integrator"]
+    assert len(grid.cells) == 13 and grid.cells[-1].key == "portrait-eisac-damped_spring"
+    code = Path(__import__("ergoframe.reproduce", fromlist=["x"]).__file__).read_text()
+    for kind in ("controller", "dynamics", "backend"):
+        for name in registry.names(kind):
+            assert f'"{name}"' not in code and f"'{name}'" not in code, name
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text("robot: canvas\nduration: 2\nimages: {E: {text: E}}\ncontrollers: [cfec]\n"
+                    "dynamics: [double_integrator]\nsnapshots: [1, 2]\nclaims:\n"
+                    "  - {kind: lowest, id: 'a:{image}', text: 'cfec is lowest ({image}, {duration} s)',"
+                    " controller: cfec}\n")
+    out = reproduce(tmp_path / "out", grid=path)
+    claims = json.loads((out / "claims.json").read_text())["claims"]
+    assert claims == [{"id": "a:E", "claim": "cfec is lowest (E, 2 s)", "holds": True,
+                       "numbers": {"cfec": claims[0]["numbers"]["cfec"]}}]
+    assert "| E | double_integrator |" in (out / "table.md").read_text()
+    assert (out / "figures" / "E_double_integrator.png").is_file()
+
+
+def test_a_bad_grid_names_the_file_and_field(tmp_path):
+    from ergoframe.errors import ProfileError, UsageError
+    from ergoframe.reproduce import load_grid
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("robot: canvas\nimages: {E: {text: E}}\ncontrollers: [cfec]\ndynamics: [single_integrator]\ndurration: 5\n")
+    with pytest.raises(ProfileError, match=r"bad.yaml: 'durration' is not a known field"):
+        load_grid(path)
+    with pytest.raises(UsageError, match=r"^grid .*nope.yaml: no such grid file"):
+        load_grid(tmp_path / "nope.yaml")
