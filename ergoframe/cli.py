@@ -15,7 +15,8 @@ FLAGS = {
     "robot": "--robot", "image": "--image", "text": "--text", "sample": "--sample",
     "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
     "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed",
-    "backend_params": "--backend-param", "out": "--out", "grid": "--grid", "run_dir": "RUN_DIR",
+    "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
+    "run_dir": "RUN_DIR",
 }
 
 
@@ -76,6 +77,8 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     if backend is not None:
         _add_backend_flags(d, backend)
     d.add_argument("--out", metavar="DIR", help="run directory (default ergoframe-runs/<time>-…)")
+    d.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier run at --out (never a directory holding other files)")
     d.add_argument("--quiet", "-q", action="store_true", help="no progress bar, print only the run directory")
 
     sub.add_parser("list", help="list installed controllers, dynamics models, backends and robots")
@@ -95,6 +98,7 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     e.add_argument("run_dir", metavar="RUN_DIR", help="an ergoframe run directory")
     e.add_argument("--robot", required=True, help="robot profile: a name or a .yaml path")
     e.add_argument("--out", metavar="DIR", help="new run directory (default RUN_DIR-ROBOT)")
+    e.add_argument("--overwrite", action="store_true", help="replace an earlier run at --out")
     e.add_argument("--quiet", "-q", action="store_true", help="print only the new run directory")
 
     c = sub.add_parser("check", help="run the conformance suite on a plugin",
@@ -188,7 +192,7 @@ def cmd_draw(a) -> int:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
                    contrast=a.contrast, seed=a.seed, backend_params=_backend_params(a), out=a.out,
-                   progress=update)
+                   overwrite=a.overwrite, progress=update)
     finally:
         if bar is not None:
             bar.close()
@@ -241,7 +245,7 @@ def cmd_reproduce(a) -> int:
 def cmd_export(a) -> int:
     from .export import export
 
-    out = export(a.run_dir, a.robot, a.out)
+    out = export(a.run_dir, a.robot, a.out, overwrite=a.overwrite)
     print(out if a.quiet else f"exported {a.run_dir} for {a.robot} to {out}")
     return 0
 

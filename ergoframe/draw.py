@@ -81,9 +81,15 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         backend_params: dict | None = None, out: str | Path | None = None,
+         backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
          progress: Callable[[float], None] | None = None) -> Result:
-    """Plan an ergodic drawing and execute it on a robot; returns where the run went."""
+    """Plan an ergodic drawing and execute it on a robot; returns where the run went.
+
+    ``out`` is the run directory (default: a new one under ``ergoframe-runs/``); an earlier
+    run there is replaced only with ``overwrite``, and a directory holding anything else never.
+    """
+    if out is not None:
+        RunDir.check(out, overwrite)  # before planning, not after it
     profile = load_profile(robot)
     if backend_params:  # command-line overrides of the profile's backend.params
         profile.backend.params = {**profile.backend.params, **backend_params}
@@ -93,12 +99,12 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 
     try:
-        return _draw(profile, s, source, target, out, progress)
+        return _draw(profile, s, source, target, out, overwrite, progress)
     except ProfileError as exc:  # a plugin's parameters are wrong: say which profile file
         raise ProfileError(f"{profile.source}: {exc}") from None
 
 
-def _draw(profile, s: Settings, source, target, out, progress) -> Result:
+def _draw(profile, s: Settings, source, target, out, overwrite, progress) -> Result:
     dyn_cls = registry.load("dynamics", s.dynamics)
     dyn = dyn_cls(_where=f"dynamics.{s.dynamics}", **profile.dynamics.get(s.dynamics, {}))
     ctl_cls = registry.load("controller", s.controller)
@@ -122,11 +128,12 @@ def _draw(profile, s: Settings, source, target, out, progress) -> Result:
 
     plan, plan_seconds = run_controller(ctl, problem, dyn, progress)
 
+    unique = out is None  # a default name gets a -2, -3… suffix rather than meet another run
     if out is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         tag = source.split(":")[-1].replace("/", "_").replace(" ", "_")[:24] or "drawing"
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{s.controller}"
-    with RunDir(out) as run:
+    with RunDir(out, overwrite=overwrite, unique=unique) as run:
         execution = backend.execute(plan, job, run)
         summary = write_contract(run, job, plan, execution, s, plan_seconds)
     return Result(out=run.out, summary=summary.to_json(), record=summary)

@@ -22,9 +22,10 @@ from .target import Target
 __all__ = ["export"]
 
 
-def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None) -> Path:
+def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None, overwrite: bool = False) -> Path:
     """Execute the path of the run in ``run_dir`` on ``robot`` (a profile name or .yaml path)
-    and write a new run directory (default: ``<run_dir>-<robot name>`` beside it). Returns it."""
+    and write a new run directory (default: ``<run_dir>-<robot name>`` beside it; an earlier
+    run there is replaced only with ``overwrite``). Returns it."""
     run = Run.open(run_dir)
     summary = run.summary
     traj = run.trajectory()
@@ -34,6 +35,7 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
     out = Path(out) if out is not None else run.path.with_name(f"{run.path.name}-{profile.name}")
     if out.absolute() == run.path:
         raise UsageError(f"{param('out')} {out}: is the run being exported; choose another directory")
+    RunDir.check(out, overwrite)
 
     # The drawing on the robot's canvas: uniform scale, centred (Target.from_grey fits the
     # target image the same way).
@@ -71,7 +73,7 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
               dynamics=dyn, seed=settings.seed)
     plan = Plan(t=t, x=xy.copy(), u=np.zeros_like(xy), pen=xy, pen_down=traj.pen_down, info=dict(summary.plan_info))
     provenance = {"exported_from": str(run.path), "export_scale": s, "export_offset_m": offset.tolist()}
-    with RunDir(out) as rd:
+    with RunDir(out, overwrite=overwrite) as rd:
         execution = backend.execute(plan, job, rd)
         write_contract(rd, job, plan, execution, settings, summary.plan_seconds, provenance)
     return rd.out

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from . import render
 from .basis import Basis
 from .draw import draw
-from .errors import ProfileError, UsageError, param
+from .errors import OutputError, ProfileError, UsageError, param
 from .interfaces import describe_validation
 from .run import Run
 from .target import Target, render_text
@@ -359,7 +359,13 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
     cells = grid.cells if cells is None else cells
     runs: dict[str, Run] = {}
     runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{param('out')} {out}: exists and is not a directory")
+    try:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        (out / "figures").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{param('out')} {out}: cannot write there ({exc.strerror or exc})") from None
     for cell in cells:
         if cell.image not in grid.images:
             raise UsageError(f"{param('cells')}: cell {cell.key} draws image '{cell.image}', which the grid "
@@ -367,15 +373,15 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
         if progress:
             progress(cell.key)
         t0 = time.perf_counter()
+        # overwrite: a cell's directory is reproduce's own; one holding anything else is still refused
         res = draw(robot, controller=cell.controller, dynamics=cell.dynamics, duration=duration,
-                   out=runs_dir / cell.key, **grid.images[cell.image])
+                   out=runs_dir / cell.key, overwrite=True, **grid.images[cell.image])
         runs[cell.key] = res.run
         if progress:
             progress(f"{cell.key}: ε = {res.run.summary.metric_final:.3g} in {time.perf_counter() - t0:.1f} s")
     claims = check_claims(runs, grid, duration)
     sep = {}
     figs = out / "figures"
-    figs.mkdir(exist_ok=True)
     for img in grid.images:
         drawn = False
         for dyn in grid.dynamics:
@@ -405,5 +411,9 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
 def _save(path: Path, writer) -> None:
     """Write through a temporary name, then rename: no half-written figure or table."""
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    writer(tmp)
-    os.replace(tmp, path)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{param('out')} {path.parent}: cannot write {path.name} ({exc.strerror or exc})") from None

@@ -136,6 +136,9 @@ class Summary(Settings):
     samples: int = _q("rows of trajectory.csv", "1", ge=0)
     dynamics_params: dict[str, Any] = _q("the dynamics model's parameters (units: its Params)", "-")
     plan_info: dict[str, Any] = _q("what the controller reports about its plan", "-")
+    files: list[str] | SkipJsonSchema[None] = _q("the files of this run directory as written, summary.json "
+                                                 "included (absent: a run written before the list existed)",
+                                                 "-", None)
     ergoframe_version: str = _q("version of ergoframe that wrote the run", "-")
     python: str = _q("Python version that wrote the run", "-")
     # Written by export only (a run re-executed on another robot).
@@ -153,7 +156,7 @@ class Summary(Settings):
         """The JSON object summary.json holds: what a reader looks for first, then the other
         fields, then the backend's keys; export's keys only when set."""
         d = self.model_dump(mode="json")
-        for key in ("exported_from", "export_scale", "export_offset_m"):
+        for key in ("exported_from", "export_scale", "export_offset_m", "files"):
             if d.get(key) is None:
                 d.pop(key, None)
         first = ("schema_version", "robot", "profile", "backend", "controller", "dynamics", "source")
@@ -295,21 +298,58 @@ def write_atomic(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def _run_files(out: Path) -> set[str]:
+    """The files a run directory was written with: its summary's ``files``, or the contract's
+    for a run written before summary.json listed them."""
+    try:
+        files = json.loads((out / "summary.json").read_text()).get("files")
+    except (OSError, ValueError, AttributeError, RecursionError):
+        files = None
+    if isinstance(files, list) and all(isinstance(f, str) for f in files):
+        return set(files)
+    return set(CONTRACT)
+
+
 class RunDir:
     """Context manager: ``with RunDir(out) as run: run.write_json(...)``; on success the
-    directory appears at ``out``, on an exception nothing is left behind."""
+    directory appears at ``out``, on an exception nothing is left behind.
 
-    def __init__(self, out: str | Path):
+    An existing ``out`` is used only when it is empty, or when ``overwrite`` is set and it is an
+    earlier run holding nothing but that run's files; a directory with anything else in it is
+    never replaced. With ``unique`` the run goes to ``out``, or ``out-2``, ``out-3``… if taken.
+    Every failure to write is an OutputError naming ``out``.
+    """
+
+    def __init__(self, out: str | Path, overwrite: bool = False, unique: bool = False):
         self.out = Path(out).absolute()
+        self.overwrite, self.unique = overwrite, unique
         self.tmp: Path | None = None
 
+    @staticmethod
+    def check(out: str | Path, overwrite: bool = False) -> None:
+        """Raise OutputError unless a run may be written to ``out`` (see the class doc)."""
+        out = Path(out).absolute()
+        if not out.exists():
+            return
+        if not out.is_dir():
+            raise OutputError(f"{param('out')} {out}: exists and is not a directory")
+        names = {p.name for p in out.iterdir()}
+        if not names:
+            return
+        if "summary.json" not in names:
+            raise OutputError(f"{param('out')} {out}: is a non-empty directory that is not an ergoframe run; "
+                              "choose a new path")
+        foreign = sorted(names - _run_files(out))
+        if foreign:
+            raise OutputError(f"{param('out')} {out}: holds {foreign[0]!r}, which is not a file of the run there; "
+                              "nothing was replaced: choose a new path")
+        if not overwrite:
+            raise OutputError(f"{param('out')} {out}: holds an earlier run; choose a new path, or set "
+                              f"{param('overwrite')} to replace it")
+
     def __enter__(self) -> "RunDir":
-        if self.out.exists():
-            if not self.out.is_dir():
-                raise OutputError(f"{param('out')} {self.out}: exists and is not a directory")
-            if any(self.out.iterdir()) and not (self.out / "summary.json").exists():
-                raise OutputError(f"{param('out')} {self.out}: is a non-empty directory that is not an "
-                                  "ergoframe run; choose a new path")
+        if not self.unique:
+            self.check(self.out, self.overwrite)
         parent = self.out.parent
         try:
             parent.mkdir(parents=True, exist_ok=True)
@@ -324,26 +364,57 @@ class RunDir:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
         try:
-            if self.out.exists():  # replacing an earlier run: swap, then drop the old one
-                old = self.out.with_name(f".{self.out.name}.old")
-                shutil.rmtree(old, ignore_errors=True)
-                os.replace(self.out, old)
-                os.replace(self.tmp, self.out)
-                shutil.rmtree(old, ignore_errors=True)
+            if self.unique:
+                self.out = self._claim_unique()
+                os.replace(self.tmp, self.out)  # onto the empty directory just claimed
             else:
-                os.replace(self.tmp, self.out)
+                self.check(self.out, self.overwrite)  # again: the directory may have changed meanwhile
+                if self.out.exists():  # an empty directory, or an earlier run: swap, then drop the old one
+                    old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".old", dir=self.out.parent))
+                    os.replace(self.out, old)
+                    os.replace(self.tmp, self.out)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    os.replace(self.tmp, self.out)
+        except OutputError:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
         except OSError as exc:
             shutil.rmtree(self.tmp, ignore_errors=True)
-            raise OutputError(f"{param('out')} {self.out}: cannot move the run into place ({exc})") from None
+            raise OutputError(f"{param('out')} {self.out}: cannot move the run into place "
+                              f"({exc.strerror or exc})") from None
         return False
+
+    def _claim_unique(self) -> Path:
+        """``out`` or the first free ``out-N``, claimed by creating it (atomic: two runs started
+        in the same second get two directories)."""
+        for n in range(1, 10_000):
+            cand = self.out if n == 1 else self.out.with_name(f"{self.out.name}-{n}")
+            try:
+                cand.mkdir()
+                return cand
+            except FileExistsError:
+                continue
+        raise OutputError(f"{param('out')} {self.out}: no free name beside it")
 
     def path(self, name: str) -> Path:
         assert self.tmp is not None, "use RunDir as a context manager"
         return self.tmp / name
 
+    def files(self) -> list[str]:
+        """The files written so far (their final names)."""
+        assert self.tmp is not None, "use RunDir as a context manager"
+        return sorted(p.name for p in self.tmp.iterdir() if not p.name.startswith("."))
+
+    def _failed(self, name: str, exc: OSError) -> OutputError:
+        return OutputError(f"{param('out')} {self.out}: cannot write {name} ({exc.strerror or exc})")
+
     def write_bytes(self, name: str, data: bytes) -> Path:
         p = self.path(name)
-        write_atomic(p, data)
+        try:
+            write_atomic(p, data)
+        except OSError as exc:  # a full disk, a quota, a vanished directory
+            raise self._failed(name, exc) from None
         return p
 
     def write_json(self, name: str, obj) -> Path:
@@ -369,8 +440,11 @@ class RunDir:
         """``writer(tmp_path)`` writes the file; it is renamed into place afterwards."""
         p = self.path(name)
         tmp = p.with_name(f".{p.stem}.tmp{p.suffix}")
-        writer(tmp)
-        os.replace(tmp, p)
+        try:
+            writer(tmp)
+            os.replace(tmp, p)
+        except OSError as exc:
+            raise self._failed(name, exc) from None
         return p
 
 
@@ -436,6 +510,7 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "controller_params": settings.controller_params,
         "dynamics_params": job.dynamics.get_params(),
         "plan_info": plan.info,
+        "files": sorted({*run.files(), "summary.json"}),
         "ergoframe_version": __version__,
         "python": platform.python_version(),
         **(provenance or {}),

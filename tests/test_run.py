@@ -267,3 +267,78 @@ def test_a_backend_declares_its_flags(run_cli, monkeypatch):
     code, _, err = run_cli("draw", "--gui")
     assert code == 2 and "unrecognized arguments: --gui" in err and len(err.strip().splitlines()) == 1
 
+
+
+# -- the run directory never eats a user's files (issue 17) -----------------------------------
+def test_out_never_replaces_a_directory_with_other_files(run_dir, tmp_path, run_cli):
+    mine = tmp_path / "mine"
+    shutil.copytree(run_dir, mine)
+    (mine / "notes.txt").write_text("my notes")
+    for extra in ([], ["--overwrite"]):
+        code, _, err = run_cli("draw", "--text", "N", "--duration", "1", "--out", mine, "--quiet", *extra)
+        assert code == 1 and len(err.strip().splitlines()) == 1, err
+        assert f"--out {mine}: holds 'notes.txt', which is not a file of the run there" in err
+    assert (mine / "notes.txt").read_text() == "my notes"
+    assert json.loads((mine / "summary.json").read_text()) == json.loads((run_dir / "summary.json").read_text())
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_an_earlier_run_is_replaced_only_with_overwrite(tmp_path, run_cli):
+    out = tmp_path / "run"
+    first = draw("canvas", text="N", duration=1, coefficients=5, out=out).summary
+    assert first["files"] == sorted(CONTRACT)
+    with pytest.raises(OutputError, match=r"holds an earlier run; choose a new path, or set overwrite to replace"):
+        draw("canvas", text="N", duration=2, coefficients=5, out=out)
+    code, _, err = run_cli("draw", "--text", "N", "--duration", "2", "--out", out)
+    assert code == 1 and "or set --overwrite to replace it" in err, err
+    assert json.loads((out / "summary.json").read_text())["duration"] == 1
+    again = draw("canvas", text="N", duration=2, coefficients=5, out=out, overwrite=True)
+    assert again.out == out and json.loads((out / "summary.json").read_text())["duration"] == 2
+    # a backend's own files are the run's too: a plotter run is replaceable as a whole
+    g = tmp_path / "g"
+    draw("plotter", text="N", duration=1, coefficients=5, out=g)
+    assert {"drawing.gcode", "drawing.svg"} <= set(json.loads((g / "summary.json").read_text())["files"])
+    draw("plotter", text="N", duration=1, coefficients=5, out=g, overwrite=True)
+    # an empty directory the user made is simply used
+    (tmp_path / "empty").mkdir()
+    assert draw("canvas", text="N", duration=1, coefficients=5, out=tmp_path / "empty").out == tmp_path / "empty"
+
+
+def test_default_run_names_are_unique(tmp_path, monkeypatch):
+    import ergoframe.draw
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(ergoframe.draw.time, "strftime", lambda fmt: "20250101-120000")  # the same second
+    a = draw("canvas", text="N", duration=1, coefficients=5)
+    b = draw("canvas", text="N", duration=1, coefficients=5)
+    assert a.out != b.out and b.out.name == f"{a.out.name}-2"
+    assert sorted(p.name for p in (tmp_path / "ergoframe-runs").iterdir()) == [a.out.name, b.out.name]
+    assert (a.out / "summary.json").is_file() and (b.out / "summary.json").is_file()
+
+
+def test_reproduce_out_that_is_a_file_is_one_line(tmp_path, run_cli):
+    (tmp_path / "f").write_text("mine")
+    code, _, err = run_cli("reproduce", "--out", tmp_path / "f", "--quiet")
+    assert code == 1 and err == f"ergoframe: error: --out {tmp_path / 'f'}: exists and is not a directory\n"
+    assert (tmp_path / "f").read_text() == "mine"
+
+
+@pytest.mark.parametrize("where", ["csv", "figure"])
+def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, run_cli, monkeypatch, where):
+    import errno
+
+    import ergoframe.render
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    if where == "csv":
+        monkeypatch.setattr(Path, "write_bytes", full)
+    else:
+        monkeypatch.setattr(ergoframe.render, "report", full)
+    out = tmp_path / "run"
+    with pytest.raises(OutputError, match=rf"^out {re.escape(str(out))}: cannot write \S+ \(No space left on device\)$"):
+        draw("canvas", text="N", duration=1, coefficients=5, out=out)
+    code, _, err = run_cli("draw", "--text", "N", "--duration", "1", "-K", "5", "--out", out)
+    assert code == 1 and err.startswith(f"ergoframe: error: --out {out}: cannot write") and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
