@@ -26,7 +26,6 @@ import platform
 import shutil
 import tempfile
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
@@ -98,9 +97,6 @@ class Settings(BaseModel):
             return cls.model_validate(values)
         except ValidationError as exc:
             raise _user_error(cls, exc) from None
-
-    def steps(self) -> int:
-        return int(round(self.duration / self.dt))
 
 
 class CanvasSize(BaseModel):
@@ -212,8 +208,9 @@ def _requirement(info) -> str:
     return " ".join([kind, " and ".join(parts)]).strip()
 
 
-def _shown(v: Any) -> str:
-    return f"{v:g}" if isinstance(v, float) else repr(v) if isinstance(v, str) else str(v)
+def _shown(v: Any, limit: int = 60) -> str:
+    text = f"{v:g}" if isinstance(v, float) else repr(v) if isinstance(v, str) else str(v)
+    return text if len(text) <= limit else text[:limit - 1] + "…"  # a message stays one short line
 
 
 def _user_error(model: type[BaseModel], exc: ValidationError) -> ErgoframeError:
@@ -246,7 +243,7 @@ def _file_error(path: Path, model: type[BaseModel], exc: ValidationError) -> Inp
         what = f"must be {_requirement(info)}" if info.annotation in (int, float) else err.get("msg", "is invalid")
     else:
         what = err.get("msg", "is invalid")
-    return InputError(f"{path}: field '{field}' {what}; got {err.get('input')!r}{more}")
+    return InputError(f"{path}: field '{field}' {what}; got {_shown(err.get('input'))}{more}")
 
 
 def _nonfinite(obj: Any, where: str = "") -> str | None:
