@@ -1,8 +1,18 @@
-"""All exceptions ergoframe raises on purpose.
+"""All exceptions and warnings ergoframe raises on purpose.
 
 A user mistake is an :class:`ErgoframeError`: the CLI prints its one-line message and exits
 with :attr:`exit_code` (2 for usage errors, 1 otherwise) instead of showing a traceback.
+
+A deprecated name (a renamed profile key) is an :class:`ErgoframeDeprecationWarning`, issued
+through :func:`deprecated`: shown once per message by default (Python hides other
+DeprecationWarnings outside ``__main__``), as one line. :func:`one_line_warnings` makes a
+front end print it as ``ergoframe: warning: <message>``.
 """
+from __future__ import annotations
+
+import sys
+import warnings
+from typing import IO
 
 
 class ErgoframeError(Exception):
@@ -43,3 +53,47 @@ class PlanningError(ErgoframeError, RuntimeError):
 
 class OutputError(ErgoframeError, OSError):
     """The run directory cannot be written."""
+
+
+class TransportError(ErgoframeError, OSError):
+    """A transport cannot be opened or failed while sending."""
+
+
+# -- warnings -------------------------------------------------------------------------------
+class ErgoframeDeprecationWarning(DeprecationWarning):
+    """A deprecated name was used; it still works for one release. The message names the
+    file (or plugin), the old and the new name."""
+
+
+# A user who chose warning filters (-W, PYTHONWARNINGS) keeps them; otherwise these are shown,
+# because the one who must act on them is the author of a profile, not of the code.
+if not sys.warnoptions:
+    warnings.filterwarnings("default", category=ErgoframeDeprecationWarning)
+
+# Dedup table for deprecated(): the "default" action shows each distinct message once.
+_shown: dict = {}
+
+
+def deprecated(message: str) -> None:
+    """Issue one :class:`ErgoframeDeprecationWarning`. It is attributed to ``<ergoframe>``
+    rather than to a line of ergoframe's code, so the default format is one line with no
+    source quote: ``<ergoframe>:0: ErgoframeDeprecationWarning: <message>``."""
+    warnings.warn_explicit(message, ErgoframeDeprecationWarning, "<ergoframe>", 0,
+                           module="ergoframe", registry=_shown)
+
+
+def one_line_warnings(stream: IO[str] | None = None) -> None:
+    """Print ergoframe's own warnings as ``ergoframe: warning: <message>`` on ``stream``
+    (stderr by default); any other warning keeps Python's format. For front ends."""
+    previous = warnings.showwarning
+    if getattr(previous, "_ergoframe", False):
+        return
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, ErgoframeDeprecationWarning):
+            (stream or file or sys.stderr).write(f"ergoframe: warning: {message}\n")
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    show._ergoframe = True  # type: ignore[attr-defined]
+    warnings.showwarning = show

@@ -1,62 +1,197 @@
-"""The three plugin interfaces: a dynamics model, a controller and a backend.
+"""The plugin interfaces: dynamics model, controller, backend and transport.
 
 Units: metres, seconds, radians. The canvas frame has its origin at the bottom-left of the
 drawing area, x right, y up. A plugin's tunable parameters are a pydantic model ``Params``
 (defaults and bounds in one place); the constructor only validates and stores them, as in
 scikit-learn, so a YAML profile maps onto ``Plugin(**params)``.
+
+The contract the registry checks when it imports a plugin (see docs/plugins.md): the class
+subclasses its kind's base here (``KIND_BASES``), inherits ``api_version``, implements every
+abstract method, and its ``name`` equals its entry-point name.
 """
 from __future__ import annotations
 
+import difflib
+import reprlib
+import typing
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .basis import Basis
-from .errors import PlanningError, ProfileError
+from .errors import PlanningError, ProfileError, deprecated
 from .registry import PLUGIN_API_VERSION
 
-__all__ = ["NoParams", "Plugin", "Dynamics", "Problem", "Plan", "Controller", "Execution", "Job", "Backend"]
+__all__ = ["NoParams", "Plugin", "PluginRef", "Dynamics", "Problem", "Plan", "Controller", "Execution", "Job",
+           "Backend", "Transport", "KIND_BASES", "PROFILE_QUANTITIES", "describe_validation", "quote"]
+
+# Profile-level quantities: a Params field with one of these names receives the profile's value
+# (at that dotted profile path) when the core builds the plugin from a profile, unless the
+# plugin's own section sets it. See docs/glossary.md for names and units.
+PROFILE_QUANTITIES: dict[str, str] = {"pen_speed": "pen.speed", "pen_width": "pen.width"}
+
+QUOTE_LIMIT = 80  # characters of a value an error message quotes at most
+
+_repr = reprlib.Repr()
+_repr.maxlevel, _repr.maxlist, _repr.maxtuple, _repr.maxdict = 3, 8, 8, 6
+_repr.maxstring = _repr.maxother = _repr.maxlong = QUOTE_LIMIT
 
 
 class NoParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-def describe_validation(exc: ValidationError, where: str) -> str:
-    """One line from a pydantic error: where, the field path, what is wrong, what was given."""
-    err = exc.errors()[0]
-    path = ".".join(str(p) for p in err.get("loc", ()))
-    got = err.get("input")
+def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` cut to at most ``limit`` characters. Never builds the whole repr: a
+    YAML alias bomb expands to gigabytes."""
+    text = _repr.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _model_of(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model inside an annotation (``M``, ``M | None``, ``list[M]``, …), if any."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        found = _model_of(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _fields_at(model: type[BaseModel] | None, loc: tuple) -> list[str]:
+    """The field names valid at ``loc`` (a pydantic error location) inside ``model``."""
+    cur = model
+    for part in loc:
+        fields = getattr(cur, "model_fields", None) or {}
+        if part in fields:  # list indices and dict keys leave the model where it is
+            cur = _model_of(fields[part].annotation)
+    fields = getattr(cur, "model_fields", None) or {}
+    return [n for n, f in fields.items() if not f.exclude]
+
+
+def nearest(name: str, valid: list[str]) -> str:
+    """`` Did you mean 'x'?`` for the closest of ``valid``, or ``""``."""
+    close = difflib.get_close_matches(str(name), valid, n=1)
+    return f" Did you mean '{close[0]}'?" if close else ""
+
+
+def reported_error(exc: ValidationError) -> dict[str, Any]:
+    """The one of a pydantic error's entries a message reports: an unknown key first (it
+    usually explains a missing one, a misspelt name), else the first."""
+    errors = exc.errors()
+    return next((e for e in errors if e.get("type") == "extra_forbidden"), errors[0])
+
+
+def describe_validation(exc: ValidationError, where: str, model: type[BaseModel] | None = None) -> str:
+    """One line from a pydantic error: where, the field path, what is wrong, what was given
+    (at most QUOTE_LIMIT characters of it) and, for an unknown field of ``model``, the
+    nearest valid name."""
+    errors = exc.errors()
+    err = reported_error(exc)
+    loc = tuple(err.get("loc", ()))
+    path = ".".join(str(p) for p in loc)
     msg = err.get("msg", "invalid")
+    hint = ""
     if err.get("type") == "extra_forbidden":
         msg = "is not a known field"
-    more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+        if loc:
+            hint = nearest(str(loc[-1]), _fields_at(model, loc[:-1]))
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     field_ = f"{where}.{path}" if where and path else (where or path)
-    return f"'{field_}' {msg}; got {got!r}{more}"
+    said = f"'{field_}' {msg}; got {quote(err.get('input'))}{more}"
+    return f"{said}.{hint}" if hint else said
 
 
 class Plugin(ABC):
     """What every plugin has.
 
-    Every subclass sets ``name`` (its registry name) and, if it takes parameters, ``Params``.
+    Every subclass sets ``name`` (equal to its entry-point name; the registry refuses a
+    mismatch) and, if it takes parameters, ``Params`` (a pydantic model, ``extra="forbid"``).
     ``api_version`` is inherited; a plugin built for another API version is listed as broken.
+
+    ``renamed_params`` maps old parameter names to new ones (``{"Q": "metric_weight"}``): an
+    old key in a profile section or in the constructor's keywords is rewritten to the new one,
+    with one :class:`~ergoframe.errors.ErgoframeDeprecationWarning` naming the file (or the
+    plugin), the old and the new key. Keep an entry for one release after a rename.
+
+    A ``Params`` field named after a profile-level quantity (``PROFILE_QUANTITIES``:
+    ``pen_speed``, ``pen_width``) receives the profile's value (``pen.speed``, ``pen.width``)
+    when the core builds the plugin from a profile, unless the plugin's section sets it. Give
+    such a field a default (or None and a fallback) so the plugin also works when constructed
+    directly.
     """
 
     api_version: ClassVar[int] = PLUGIN_API_VERSION
     name: ClassVar[str] = ""
     Params: ClassVar[type[BaseModel]] = NoParams
+    renamed_params: ClassVar[dict[str, str]] = {}
 
     def __init__(self, _where: str = "", **params: Any):
+        params = self.upgrade_params(params, _where, self.name)
         try:
             self.params = self.Params(**params)
         except ValidationError as exc:
-            raise ProfileError(f"{self.name}: {describe_validation(exc, _where)}") from None
+            raise ProfileError(f"{self.name}: {describe_validation(exc, _where, self.Params)}") from None
+
+    @classmethod
+    def upgrade_params(cls, params: Mapping[str, Any], where: str = "", source: str = "") -> dict[str, Any]:
+        """``params`` with every old name of ``renamed_params`` rewritten to its new one, in
+        place (the order of keys kept). One deprecation warning per old key, reading
+        ``<source>: '<where>.<old>' is deprecated: use '<new>' …``. Giving both names is an error."""
+        out = dict(params)
+        found = [old for old in cls.renamed_params if old in out]
+        if not found:
+            return out
+        prefix = f"{source}: " if source else ""
+
+        def at(key: str) -> str:
+            return f"{where}.{key}" if where else key
+
+        for old in found:
+            new = cls.renamed_params[old]
+            if new in out:
+                raise ProfileError(f"{prefix}'{at(old)}' is the old name of '{new}', which is set too; "
+                                   f"keep only '{new}'")
+            out = {(new if k == old else k): v for k, v in out.items()}
+            deprecated(f"{prefix}'{at(old)}' is deprecated: use '{new}' "
+                       "(the old name is accepted until the next release)")
+        return out
 
     def get_params(self) -> dict[str, Any]:
         return self.params.model_dump()
+
+
+class PluginRef(BaseModel):
+    """A plugin chosen inside another plugin's Params: ``{name: NAME, params: {…}}``.
+
+    Subclass it once per kind and give the field a default, e.g.::
+
+        class TransportRef(PluginRef):
+            kind: ClassVar[str] = "transport"
+            name: str = "file"
+
+    When a profile loads, ``params`` is validated against that plugin's ``Params`` like any
+    other section (renamed keys rewritten, unknown names refused with the nearest valid one),
+    and building from the profile gives it the profile-level quantities it declares.
+    ``build()`` makes the plugin.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    kind: ClassVar[str] = ""
+    name: str
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    def build(self, where: str = "") -> "Plugin":
+        """The referenced plugin, constructed with ``params`` (``where``: this ref's field
+        path, for error messages)."""
+        from . import registry
+
+        return registry.load(self.kind, self.name)(_where=f"{where}.params" if where else "params", **self.params)
 
 
 # -- dynamics -------------------------------------------------------------------------------
@@ -271,3 +406,45 @@ class Backend(Plugin):
     def execute(self, plan: Plan, job: Job, run_dir: Any) -> Execution:
         """Carry out ``plan``; extra files go to ``run_dir`` (an ergoframe.rundir.RunDir)."""
         ...
+
+
+# -- transports -----------------------------------------------------------------------------
+class Transport(Plugin):
+    """Delivers a robot backend's joint commands (a file, a UDP socket, ROS).
+
+    The backend calls ``open(names, rate, run_dir)`` once, ``send(message)`` once per control
+    tick and ``close()`` at the end, also after a stop. A message is a dict: ``seq``, ``time``
+    (s from the start of the stream), ``mode`` ("position"), ``names``, ``positions`` (rad)
+    and, where the wire carries them, ``velocities``, ``accelerations`` and ``phase``. Raise
+    :class:`~ergoframe.errors.TransportError` when the wire fails.
+
+    Every subclass sets ``name`` and implements ``send``. ``realtime`` (a class default a
+    subclass's Params may override with a ``realtime`` field) says whether the backend paces
+    the stream at the control rate: a robot needs it, a log file does not.
+    """
+
+    realtime: ClassVar[bool] = True
+
+    @property
+    def paced(self) -> bool:
+        return bool(getattr(self.params, "realtime", self.realtime))
+
+    def open(self, names: list[str], rate: float, run_dir: Any = None) -> None:
+        self.names, self.rate = list(names), float(rate)
+
+    @abstractmethod
+    def send(self, message: dict[str, Any]) -> None:
+        ...
+
+    def close(self) -> None:
+        pass
+
+    def summary(self) -> dict[str, Any]:
+        """What summary.json records about the transport."""
+        return {"name": self.name, **self.get_params()}
+
+
+# The base class each plugin kind must subclass (checked by the registry at import).
+KIND_BASES: dict[str, type[Plugin]] = {
+    "controller": Controller, "dynamics": Dynamics, "backend": Backend, "transport": Transport,
+}

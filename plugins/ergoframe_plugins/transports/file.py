@@ -8,7 +8,8 @@ from typing import Any, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import Transport, TransportError
+from ergoframe.errors import TransportError
+from ergoframe.interfaces import Transport
 
 
 class FileTransport(Transport):

@@ -10,7 +10,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import RosUnavailableError, Transport, TransportError
+from ergoframe.errors import TransportError
+from ergoframe.interfaces import Transport
+
+from . import RosUnavailableError
 
 
 def _ros():

@@ -7,7 +7,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from . import Transport, TransportError
+from ergoframe.errors import TransportError
+from ergoframe.interfaces import Transport
 
 
 class UdpTransport(Transport):

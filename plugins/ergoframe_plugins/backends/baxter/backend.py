@@ -8,14 +8,14 @@ kinematics of what was streamed against the plan).
 from __future__ import annotations
 
 import signal
-from typing import Any, Literal, Optional
+from typing import Any, ClassVar, Literal, Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ergoframe import registry
 from ergoframe.errors import ErgoframeError, PlanningError
-from ergoframe.interfaces import Backend, Execution
+from ergoframe.interfaces import Backend, Execution, PluginRef
 
 from .kinematics import JOINTS, ArmModel, urdf_limits
 from .motion import PHASES, Board, Limits, Motion, pen_lift_segment, plan_motion, smooth_path
@@ -58,10 +58,11 @@ class BoardParams(BaseModel):
         return self
 
 
-class PluginRef(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class TransportRef(PluginRef):
+    """The transport choice: checked against that transport's Params when the profile loads."""
+
+    kind: ClassVar[str] = "transport"
     name: str = "file"
-    params: dict[str, Any] = Field(default_factory=dict)
 
 
 class BaxterParams(BaseModel):
@@ -84,7 +85,7 @@ class BaxterParams(BaseModel):
     max_joint_step: float = Field(0.2, gt=0, description="largest joint change between path samples, rad")
     start_posture: Vec7 = Field((-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17),
                                 description="joint angles s0 … w2 at start and end, rad")
-    transport: PluginRef = Field(default_factory=PluginRef)
+    transport: TransportRef = Field(default_factory=TransportRef)
 
     @field_validator("max_acceleration", "max_jerk", "max_velocity")
     @classmethod
