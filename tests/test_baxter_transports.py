@@ -16,6 +16,8 @@ import yaml
 
 from ergoframe import registry
 from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+from ergoframe import errors, interfaces
+from ergoframe_plugins import transports
 from ergoframe_plugins.transports import RosUnavailableError, Transport, TransportError
 
 SIZE = (0.4, 0.3)
@@ -25,7 +27,15 @@ HAS_ROS = importlib.util.find_spec("rospy") is not None
 def test_transports_are_registered_plugins():
     for name in ("file", "udp", "ros"):
         cls = registry.load("transport", name)
-        assert issubclass(cls, Transport) and cls.name == name
+        assert issubclass(cls, interfaces.Transport) and cls.name == name
+
+
+def test_transport_is_a_core_interface():
+    # The plugin package re-exports the core's classes, for older imports.
+    assert Transport is interfaces.Transport and TransportError is errors.TransportError
+    assert issubclass(RosUnavailableError, errors.TransportError)
+    assert interfaces.KIND_BASES["transport"] is interfaces.Transport
+    assert transports.Transport.__module__ == "ergoframe.interfaces"
 
 
 def test_udp_loopback_receives_every_message_in_order_at_the_rate():

@@ -24,6 +24,26 @@ PACKAGES = {
             def dfdu(self, x, u): return 1
             def initial_state(self, p): return p
         """)),
+    # A dynamics model registered as a controller, and a controller under another name.
+    "ef-contract": ("ef_contract", """
+        [project.entry-points."ergoframe.controllers"]
+        spring_ctl = "ef_contract:Spring"
+        alias = "ef_contract:Named"
+        """, textwrap.dedent("""
+        from ergoframe.interfaces import Controller, Dynamics
+
+        class Spring(Dynamics):
+            name = "spring_ctl"
+            state_names = ("x", "y")
+            def f(self, x, u): return u
+            def dfdx(self, x, u): return 0 * x
+            def dfdu(self, x, u): return 1
+            def initial_state(self, p): return p
+
+        class Named(Controller):
+            name = "named"
+            def plan(self, problem, dynamics, progress=None): return None
+        """)),
 }
 
 
@@ -60,6 +80,10 @@ def test_list_marks_broken_installed_plugins(site, tmp_path):
     old = next(ln for ln in lines if ln.strip().startswith("oldapi"))
     assert "ef-explodes 1.0" in boom and "BROKEN" in boom and "needs a GPU driver" in boom
     assert "ef-oldapi 1.0" in old and "BROKEN" in old and "plugin API version 99" in old
+    kind = next(ln for ln in lines if ln.strip().startswith("spring_ctl"))
+    assert "ef-contract 1.0  BROKEN: Spring is a dynamics plugin, not a Controller" in kind
+    alias = next(ln for ln in lines if ln.strip().startswith("alias"))
+    assert "BROKEN: Named.name is 'named' but its entry point is named 'alias'" in alias
     assert any(ln.strip().startswith("cfec") and "BROKEN" not in ln for ln in lines)
 
 
@@ -67,6 +91,15 @@ def test_healthy_plugins_still_draw(site, tmp_path):
     r = _ergoframe(site, "draw", "--text", "N", "--duration", "2", "--out", tmp_path / "run", "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "run" / "summary.json").exists()
+
+
+def test_a_plugin_of_the_wrong_kind_is_refused_when_chosen(site, tmp_path):
+    r = _ergoframe(site, "draw", "--controller", "spring_ctl", "--duration", "2", "--out", tmp_path / "run",
+                   cwd=tmp_path)
+    assert r.returncode == 1 and not (tmp_path / "run").exists()
+    assert r.stderr.strip().splitlines() == [
+        "ergoframe: error: controller 'spring_ctl' (from ef-contract) is broken: Spring is a dynamics plugin, "
+        "not a Controller: a controller plugin must subclass ergoframe.interfaces.Controller"]
 
 
 def test_selecting_a_broken_plugin_fails_cleanly(site, tmp_path):
