@@ -74,10 +74,15 @@ def _fields_at(model: type[BaseModel] | None, loc: tuple) -> list[str]:
     return [n for n, f in fields.items() if not f.exclude]
 
 
-def nearest(name: str, valid: list[str]) -> str:
-    """`` Did you mean 'x'?`` for the closest of ``valid``, or ``""``."""
-    close = difflib.get_close_matches(str(name), valid, n=1)
-    return f" Did you mean '{close[0]}'?" if close else ""
+def nearest(name: str, valid: list[str], aliases: Mapping[str, str] | None = None) -> str:
+    """`` Did you mean 'x'?`` for the closest of ``valid`` (or of the old names in ``aliases``,
+    old → new, answered with the new name), or ``""``. The cutoff is below difflib's default
+    0.6 so a misspelt word in a compound name still finds it ('q_wieght' → 'metric_weight')."""
+    table = {v: v for v in valid}
+    for old, new in (aliases or {}).items():
+        table.setdefault(old, new)
+    close = difflib.get_close_matches(str(name), list(table), n=1, cutoff=0.5)
+    return f" Did you mean '{table[close[0]]}'?" if close else ""
 
 
 def reported_error(exc: ValidationError) -> dict[str, Any]:
@@ -87,10 +92,11 @@ def reported_error(exc: ValidationError) -> dict[str, Any]:
     return next((e for e in errors if e.get("type") == "extra_forbidden"), errors[0])
 
 
-def describe_validation(exc: ValidationError, where: str, model: type[BaseModel] | None = None) -> str:
+def describe_validation(exc: ValidationError, where: str, model: type[BaseModel] | None = None,
+                        aliases: Mapping[str, str] | None = None) -> str:
     """One line from a pydantic error: where, the field path, what is wrong, what was given
     (at most QUOTE_LIMIT characters of it) and, for an unknown field of ``model``, the
-    nearest valid name."""
+    nearest valid name (``aliases``: a plugin's renamed_params, for top-level fields)."""
     errors = exc.errors()
     err = reported_error(exc)
     loc = tuple(err.get("loc", ()))
@@ -100,7 +106,7 @@ def describe_validation(exc: ValidationError, where: str, model: type[BaseModel]
     if err.get("type") == "extra_forbidden":
         msg = "is not a known field"
         if loc:
-            hint = nearest(str(loc[-1]), _fields_at(model, loc[:-1]))
+            hint = nearest(str(loc[-1]), _fields_at(model, loc[:-1]), aliases if len(loc) == 1 else None)
     more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     field_ = f"{where}.{path}" if where and path else (where or path)
     said = f"'{field_}' {msg}; got {quote(err.get('input'))}{more}"
@@ -136,7 +142,8 @@ class Plugin(ABC):
         try:
             self.params = self.Params(**params)
         except ValidationError as exc:
-            raise ProfileError(f"{self.name}: {describe_validation(exc, _where, self.Params)}") from None
+            said = describe_validation(exc, _where, self.Params, self.renamed_params)
+            raise ProfileError(f"{self.name}: {said}") from None
 
     @classmethod
     def upgrade_params(cls, params: Mapping[str, Any], where: str = "", source: str = "") -> dict[str, Any]:

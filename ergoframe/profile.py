@@ -234,7 +234,7 @@ def _prepare(kind: str, name: str, params: Mapping[str, Any], where: str,
     except ValidationError as exc:
         loc = reported_error(exc).get("loc", ())
         key = str(loc[0]) if loc else ""
-        said = describe_validation(exc, where, cls.Params)
+        said = describe_validation(exc, where, cls.Params, cls.renamed_params)
         if key in injected:  # the profile-level value does not suit this plugin
             said += f" (the profile's '{PROFILE_QUANTITIES[key]}')"
         raise ProfileError(f"{label(key)}: {said}") from None

@@ -86,7 +86,8 @@ def _contract_mismatch(kind: str, entry_point: str, obj: Any) -> str | None:
 
     base = KIND_BASES[kind]
     if not isinstance(obj, type):
-        return f"the entry point names a {type(obj).__name__}, not a class (a {kind} plugin is a {base.__name__} subclass)"
+        return (f"the entry point names a {type(obj).__name__}, not a class "
+                f"(a {kind} plugin is a {base.__name__} subclass)")
     got = getattr(obj, "api_version", None)
     if got is not None and got != PLUGIN_API_VERSION:
         return f"plugin API version {got!r}, but this ergoframe speaks version {PLUGIN_API_VERSION}"

@@ -203,7 +203,8 @@ def test_the_baxter_transport_is_validated_at_load(tmp_path):
     prof["backend"]["params"]["transport"] = {"name": "udp", "params": {"prot": 5005}}
     p = tmp_path / "b.yaml"
     p.write_text(yaml.safe_dump(prof))
-    assert error(p) == f"{p}: 'backend.params.transport.params.prot' is not a known field; got 5005. Did you mean 'port'?"
+    assert error(p) == (f"{p}: 'backend.params.transport.params.prot' is not a known field; got 5005. "
+                        "Did you mean 'port'?")
 
 
 def test_typos_outside_plugin_sections_suggest_too(tmp_path):
@@ -222,7 +223,8 @@ def test_messages_quote_a_short_prefix_of_a_huge_value(site, tmp_path):
         levels.append(f"&{cur} [" + ",".join([f"*{prev}"] * 9) + "]")
     bomb = "[" + ", ".join(levels) + "]"
     for where, rest in (("canvas.width", f"canvas: {{width: {bomb}, height: 1}}\n"),
-                        ("controllers.ef_hold.gain", f"canvas: {{width: 1, height: 1}}\ncontrollers: {{ef_hold: {{gain: {bomb}}}}}\n")):
+                        ("controllers.ef_hold.gain",
+                         f"canvas: {{width: 1, height: 1}}\ncontrollers: {{ef_hold: {{gain: {bomb}}}}}\n")):
         p = tmp_path / "bomb.yaml"
         p.write_text("name: x\nbackend: {name: ef_robot}\npen: {width: 0.001}\ndraw: {controller: ef_hold}\n" + rest)
         t0 = time.perf_counter()
@@ -343,3 +345,11 @@ def test_plugin_base_documents_and_defaults_the_contract():
 
     assert Plugin.renamed_params == {} and "renamed_params" in textwrap.dedent(Plugin.__doc__)
     assert PROFILE_QUANTITIES == {"pen_speed": "pen.speed", "pen_width": "pen.width"}
+
+
+def test_a_misspelt_word_of_a_compound_name_or_an_old_name_finds_the_new_name(site, tmp_path):
+    p = write(tmp_path, controllers={"ef_hold": {"q_wieght": 1}})
+    assert error(p).endswith("'controllers.ef_hold.q_wieght' is not a known field; got 1. "
+                             "Did you mean 'metric_weight'?")
+    p = write(tmp_path, controllers={"ef_hold": {"cruis": 1}})  # close to the old name 'cruise'
+    assert error(p).endswith("Did you mean 'pen_speed'?")
