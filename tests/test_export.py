@@ -167,7 +167,7 @@ def test_bad_profile_names_the_file(canvas_run, tmp_path):
     data["backend"]["params"]["margin"] = 200
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(data, allow_unicode=True))
-    with pytest.raises(ProfileError, match=rf"{path}: gcode: 'backend.params.margin'.*no drawing area"):
+    with pytest.raises(ProfileError, match=rf"{path}: 'backend.params.margin'.*no drawing area"):
         export(canvas_run, path, out=tmp_path / "out")
     assert not (tmp_path / "out").exists()
     with pytest.raises(UsageError, match=r"unknown robot 'plotterr'.*Did you mean 'plotter'"):
