@@ -273,6 +273,9 @@ def cmd_check(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .errors import one_line_warnings
+
+    one_line_warnings()  # a deprecated profile key: one line on stderr, not a source quote
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser(_backend_class(argv))
     a = ap.parse_args(argv)

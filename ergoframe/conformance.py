@@ -68,7 +68,7 @@ def _home_profile(name: str):
 
     try:
         canvas = load_profile("canvas")
-        if name in canvas.dynamics:
+        if name in canvas.dynamics or canvas.draw.dynamics == name:
             return canvas
     except ErgoframeError:
         pass
@@ -84,17 +84,17 @@ def _home_profile(name: str):
 
 def _dynamics_for(name: str):
     """A dynamics model with the parameters of its home profile (see _home_profile), if any."""
-    prof = _home_profile(name)
-    params = prof.dynamics.get(name, {}) if prof is not None else {}
-    return registry.load("dynamics", name)(**params)
+    from .profile import build
+
+    return build("dynamics", name, _home_profile(name))
 
 
 def _controller_for(cls, dname: str):
     """The controller with the parameters the dynamics model's home profile gives it: a model
     that needs tuning (a cart that steers only while rolling) ships it with its profile."""
-    prof = _home_profile(dname)
-    params = prof.controllers.get(cls.name, {}) if prof is not None else {}
-    return cls(**params)
+    from .profile import build
+
+    return build("controller", cls.name, _home_profile(dname))
 
 
 # -- controllers -----------------------------------------------------------------------------

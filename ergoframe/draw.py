@@ -13,9 +13,9 @@ import numpy as np
 
 from . import registry
 from .basis import Basis
-from .errors import IncompatibleError, PlanningError, ProfileError, UsageError, param
+from .errors import IncompatibleError, PlanningError, UsageError, param
 from .interfaces import Job, Plan, Problem
-from .profile import Profile, load_profile
+from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
 from .target import Target, load_image, load_sample, render_text
 
@@ -91,32 +91,29 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
     if out is not None:
         RunDir.check(out, overwrite)  # before planning, not after it
     profile = load_profile(robot)
-    if backend_params:  # command-line overrides of the profile's backend.params
-        profile.backend.params = {**profile.backend.params, **backend_params}
+    if backend_params:  # checked now, before anything is planned
+        profile.plugin_params("backend", profile.backend.name, backend_params,
+                              overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
                          controller=controller, dynamics=dynamics, seed=seed)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 
-    try:
-        return _draw(profile, s, source, target, out, overwrite, progress)
-    except ProfileError as exc:  # a plugin's parameters are wrong: say which profile file
-        raise ProfileError(f"{profile.source}: {exc}") from None
+    return _draw(profile, s, source, target, backend_params, out, overwrite, progress)
 
 
-def _draw(profile, s: Settings, source, target, out, overwrite, progress) -> Result:
-    dyn_cls = registry.load("dynamics", s.dynamics)
-    dyn = dyn_cls(_where=f"dynamics.{s.dynamics}", **profile.dynamics.get(s.dynamics, {}))
+def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress) -> Result:
+    dyn = build("dynamics", s.dynamics, profile)
     ctl_cls = registry.load("controller", s.controller)
     why = ctl_cls.unsupported_reason(dyn)
     if why is not None:
         ok = compatible_controllers(dyn)
         raise IncompatibleError(f"controller '{s.controller}' cannot drive dynamics '{s.dynamics}': {why}. "
                                 f"Controllers that can: {', '.join(ok) or '(none installed)'}")
-    ctl = ctl_cls(_where=f"controllers.{s.controller}", **profile.controllers.get(s.controller, {}))
+    ctl = build("controller", s.controller, profile)
     s = s.model_copy(update={"controller_params": ctl.get_params()})
-    be_cls = registry.load("backend", profile.backend.name)
-    backend = be_cls(_where="backend.params", **profile.backend.params)
+    backend = build("backend", profile.backend.name, profile, backend_params,
+                    overrides_source=param("backend_params"))
 
     basis = Basis(s.coefficients, profile.size)
     phik = target.phi_k(basis)

@@ -15,7 +15,7 @@ from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, InputError, UsageError, param
 from .interfaces import Job, Plan, Problem
-from .profile import load_profile
+from .profile import build, load_profile
 from .run import Run, RunDir, write_contract
 from .target import Target
 
@@ -58,11 +58,7 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
                                                           **summary.dynamics_params)
     except ErgoframeError as exc:
         raise InputError(f"{run.path / 'summary.json'}: the run's dynamics cannot be rebuilt: {exc}") from None
-    be_cls = registry.load("backend", profile.backend.name)
-    try:
-        backend = be_cls(_where="backend.params", **profile.backend.params)
-    except ErgoframeError as exc:
-        raise type(exc)(f"{profile.source}: {exc}") from None
+    backend = build("backend", profile.backend.name, profile)
 
     # The run's settings, over the span of its executed path (a backend may retime the plan).
     settings = run.settings.model_copy(update={"duration": float(t[-1])})

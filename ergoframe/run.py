@@ -111,8 +111,8 @@ class Summary(Settings):
 
     model_config = ConfigDict(extra="allow", title="ergoframe run summary (summary.json)")
 
-    schema_version: int = _q(f"version of this schema; 0: a run written before summary.json had one "
-                             f"(same keys)", "-", 0, ge=0, le=SCHEMA_VERSION)
+    schema_version: int = _q("version of this schema; 0: a run written before summary.json had one "
+                             "(same keys)", "-", 0, ge=0, le=SCHEMA_VERSION)
     robot: str = _q("robot profile name", "-")
     profile: str = _q("path of the robot profile file", "-")
     backend: str = _q("backend plugin (registry name)", "-")
