@@ -168,6 +168,9 @@ class Problem:
     dt: float
     x0: np.ndarray
     seed: int = 0
+    # The density φ was made from (H × W, row 0 at the top, as Target.density), for planners
+    # that work on the image itself rather than on φ_k; None when the caller has no image.
+    target: np.ndarray | None = None
 
     @property
     def size(self) -> tuple[float, float]:
