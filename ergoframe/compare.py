@@ -1,0 +1,178 @@
+"""Draw one image with several planners at the same budget and score every drawing.
+
+The budget is the drawing time: every planner gets the profile's ``duration`` and the same
+dynamics' speed bound, and pen-up travel counts toward the time for the planners that lift
+the pen. Each drawing is a full run directory (made by ``ergoframe.draw.draw`` and the
+profile's backend, so the same machine draws it), scored against the image as the user gave
+it (``ergoframe.score``). Library functions only; the command line lives in ``cli.py``.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import registry
+from .errors import UsageError
+from .score import Score, read_run, score
+
+__all__ = ["compare", "Comparison", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
+
+DEFAULT_PLANNERS = ("cfec", "eisac", "pto", "classic", "salient")
+TABLE_COLUMNS = ("planner", "metric", "metric_ratio", "ssim_64", "tone_correlation_64", "structure_256",
+                 "plan_seconds", "strokes", "pen_lifts", "robot_seconds", "ink_coverage",
+                 "independent_processes")
+
+
+@dataclass
+class Comparison:
+    out: Path
+    rows: list[dict[str, Any]]
+    scores: dict[str, Score] = field(default_factory=dict)
+    metric_curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+@contextlib.contextmanager
+def _problem_carries_target():
+    """Stage-1 stand-in until ``draw`` passes ``Problem.target`` itself: wrap draw._draw so
+    the Problem it builds gets the target's density. A no-op once draw sets the field."""
+    from . import draw as d
+
+    orig_draw, orig_problem = d._draw, d.Problem
+    box: dict[str, Any] = {}
+
+    def _draw(profile, s, source, target, out, progress):
+        box["target"] = target.density
+        return orig_draw(profile, s, source, target, out, progress)
+
+    def Problem(*args, **kw):
+        kw.setdefault("target", box.get("target"))
+        return orig_problem(*args, **kw)
+
+    d._draw, d.Problem = _draw, Problem
+    try:
+        yield
+    finally:
+        d._draw, d.Problem = orig_draw, orig_problem
+
+
+def draw_with_target(robot="canvas", **kw):
+    """``ergoframe.draw.draw`` with ``Problem.target`` set (see _problem_carries_target)."""
+    from .draw import draw
+
+    with _problem_carries_target():
+        return draw(robot, **kw)
+
+
+def _dynamics_for(planner: str, profile) -> str | None:
+    """The profile's dynamics model if the planner can drive it, else single_integrator when
+    the planner can (stroke planners need a bounded-speed pen), else None (skip)."""
+    cls = registry.load("controller", planner)
+    for name in (profile.draw.dynamics, "single_integrator"):
+        if name not in registry.names("dynamics"):
+            continue
+        dyn = registry.load("dynamics", name)(**profile.dynamics.get(name, {}))
+        if cls.unsupported_reason(dyn) is None:
+            return name
+    return None
+
+
+def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, out: str | Path,
+            duration: float | None = None, coefficients: int | None = None, seed: int | None = None,
+            robot_seconds: Callable | None = None, progress: Callable[[str, float], None] | None = None
+            ) -> Comparison:
+    """Run each planner on ``image`` with ``robot``'s profile into ``out/<planner>/`` and score
+    each drawing against the image. Writes ``out/compare.json`` (the rows) and returns them."""
+    from .profile import load_profile
+
+    planners = list(planners)
+    unknown = [p for p in planners if p not in registry.names("controller")]
+    if unknown:
+        raise UsageError(f"--planners: unknown planner(s) {', '.join(unknown)}; installed: "
+                         f"{', '.join(registry.names('controller'))}")
+    profile = load_profile(robot)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    K = profile.draw.coefficients if coefficients is None else int(coefficients)
+    result = Comparison(out=out, rows=[])
+    for name in planners:
+        dyn = _dynamics_for(name, profile)
+        if dyn is None:
+            result.rows.append({"planner": name, "skipped": "cannot drive this robot's dynamics"})
+            continue
+        cb = (lambda f, name=name: progress(name, f)) if progress else None
+        run = draw_with_target(robot, image=image, controller=name, dynamics=dyn, duration=duration,
+                               coefficients=K, seed=seed, out=out / name, progress=cb)
+        drawing = read_run(run.out)
+        sc = score(drawing, image, coefficients=K, contrast=profile.draw.contrast, robot_seconds=robot_seconds)
+        info = run.summary.get("plan_info", {})
+        row = {"planner": name, "dynamics": dyn, **sc.card,
+               "plan_seconds": run.summary.get("plan_seconds"),
+               "metric_final": run.summary.get("metric_final"),
+               "independent_processes": info.get("independent_processes", 1),
+               "run": str(run.out)}
+        result.rows.append(row)
+        result.scores[name] = sc
+        m = np.loadtxt(run.out / "metric.csv", delimiter=",", skiprows=1, ndmin=2)
+        result.metric_curves[name] = (m[:, 0], m[:, 1])
+    (out / "compare.json").write_text(json.dumps(result.rows, indent=1, default=float) + "\n")
+    return result
+
+
+def table_markdown(rows: list[dict[str, Any]], columns=TABLE_COLUMNS) -> str:
+    """The rows as a Markdown table (3 significant digits)."""
+    def fmt(v):
+        if v is None:
+            return "–"
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        if "skipped" in r:
+            lines.append(f"| {r['planner']} | skipped: {r['skipped']} |")
+            continue
+        lines.append("| " + " | ".join(fmt(r.get(c)) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(result: Comparison, path, title: str = "") -> None:
+    """Drawings side by side, their reconstructions φ̂ under them (with ε), and ε(t) of each
+    run's pen path (the time-based ε of summary.json's metric_final)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    names = list(result.scores)
+    n = len(names)
+    fig = Figure(figsize=(3.0 * (n + 1), 6.6), dpi=100, layout="constrained")
+    axes = fig.subplots(2, n + 1, squeeze=False)
+    first = result.scores[names[0]] if names else None
+    if first is not None:
+        Lx, Ly = first.basis.size
+        W = 256
+        H = max(1, round(W * Ly / Lx))
+        extent = (0, Lx, 0, Ly)
+        axes[0, 0].imshow(first.original, cmap="gray", vmin=0, vmax=1, extent=extent)
+        axes[0, 0].set_title("original", fontsize=9)
+        axes[1, 0].imshow(first.basis.reconstruct(first.phik, W, H), cmap="gray_r", extent=extent)
+        axes[1, 0].set_title(f"target φ̂ (K = {first.basis.K})", fontsize=9)
+        for j, name in enumerate(names, start=1):
+            sc = result.scores[name]
+            c = sc.card
+            axes[0, j].imshow(sc.ink, cmap="gray", vmin=0, vmax=255, extent=extent)
+            axes[0, j].set_title(f"{name}: SSIM {c['ssim_64']:.2f}, structure {c['structure_256']:.2f}",
+                                 fontsize=9)
+            axes[1, j].imshow(sc.basis.reconstruct(sc.ck, W, H), cmap="gray_r", extent=extent)
+            axes[1, j].set_title(f"φ̂: ε = {c['metric']:.3g} ({c['metric_ratio']:.2f} × uniform)", fontsize=9)
+        for ax in axes.ravel():
+            ax.set_xticks([]); ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path)
