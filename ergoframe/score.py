@@ -423,6 +423,7 @@ def read_raster(path, *, size=None, paper: bool = True) -> Drawing:
 _UNITS_M = {"": 0.0254 / 96, "px": 0.0254 / 96, "mm": 1e-3, "cm": 1e-2, "in": 0.0254, "pt": 0.0254 / 72,
             "pc": 0.0254 / 6, "m": 1.0}
 _LENGTH = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-z%]*)\s*$")
+_PATH_TOKEN = re.compile(r"[MmZzLlHhVvCcSsQqTtAa]|[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[\s,]+")
 _SKIP = {"defs", "clipPath", "mask", "symbol", "marker", "pattern", "metadata", "title", "desc", "style",
          "script", "linearGradient", "radialGradient", "filter", "text"}
 
@@ -443,6 +444,18 @@ def _style(attrs: dict) -> dict:
     return {**{k: v for k, v in attrs.items() if k in ("stroke", "stroke-width", "display", "visibility")}, **out}
 
 
+def _points_d(points: str, closed: bool) -> str:
+    """Path data for a polyline's or polygon's ``points``: pairs of numbers, nothing else."""
+    parts = [v for v in re.split(r"[\s,]+", points.strip()) if v]
+    if len(parts) % 2:
+        raise ValueError(f"points has an odd count of numbers ({len(parts)})")
+    xy = [float(v) for v in parts]
+    if not xy:
+        return ""
+    d = "M" + " L".join(f"{x},{y}" for x, y in zip(xy[::2], xy[1::2]))
+    return d + " Z" if closed else d
+
+
 def read_svg(path, *, pen_width: float | None = None, frame=None, tolerance_m: float = 1e-4) -> Drawing:
     """An SVG drawing: every ``path``, ``polyline``, ``polygon``, ``line``, ``rect``,
     ``circle`` and ``ellipse`` that is drawn (not in ``defs``, not ``display:none``, not
@@ -455,7 +468,7 @@ def read_svg(path, *, pen_width: float | None = None, frame=None, tolerance_m: f
     InputError naming the file and the line."""
     from svgpathtools import parse_path
     from svgpathtools.parser import parse_transform
-    from svgpathtools.svg_to_paths import ellipse2pathd, line2pathd, polygon2pathd, polyline2pathd, rect2pathd
+    from svgpathtools.svg_to_paths import ellipse2pathd, rect2pathd
 
     path = Path(path)
     try:
@@ -532,12 +545,14 @@ def read_svg(path, *, pen_width: float | None = None, frame=None, tolerance_m: f
         try:
             if tag == "path":
                 d = attrs.get("d", "")
-            elif tag == "polyline":
-                d = polyline2pathd(attrs) if attrs.get("points", "").strip() else ""
-            elif tag == "polygon":
-                d = polygon2pathd(attrs) if attrs.get("points", "").strip() else ""
+                junk = _PATH_TOKEN.sub(" ", d).strip()
+                if junk:  # svgpathtools skips what it cannot read; a drawing must not lose strokes
+                    raise ValueError(f"unexpected {junk[:20]!r} in the path data")
+            elif tag in ("polyline", "polygon"):
+                d = _points_d(attrs.get("points", ""), closed=tag == "polygon")
             elif tag == "line":
-                d = line2pathd(attrs)
+                x1, y1, x2, y2 = (float(attrs.get(k, 0)) for k in ("x1", "y1", "x2", "y2"))
+                d = f"M{x1},{y1} L{x2},{y2}"
             elif tag == "rect":
                 d = rect2pathd(attrs)
             else:
