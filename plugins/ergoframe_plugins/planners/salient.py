@@ -14,8 +14,9 @@ open-loop variant of Tresset & Fol Leymarie's "Paul" (2013), as a planner.
    in batches, each batch ordered to cut travel, until the drawing time is used up or the
    drawing is nowhere lighter than the target by more than ``tolerance``.
 
-The target tone is the density scaled so the budget's ink could reach it (a darkness the
-budget cannot buy is not asked for), capped at 0.9.
+The target tone is the density, scaled down when the budget's ink could not reach it (a
+darkness the budget cannot buy is not asked for), capped at 0.9; a light image is done before
+the time is up, and the pen rests.
 """
 from __future__ import annotations
 
@@ -182,7 +183,9 @@ class Salient(Controller):
         for c in lines:
             _deposit(C, c, size, cell, p.pen_width)
         ink_area = p.pen_width * speed * problem.duration * 0.85  # leave some time for pen-up travel
-        target = np.minimum(_tone_gain(T, ink_area, cell) * T, MAX_TONE)
+        # never darker than the image asks; lighter when the budget cannot buy its tones
+        gain = min(1.0, _tone_gain(T, ink_area, cell))
+        target = np.minimum(gain * T, MAX_TONE)
         E = target - (1 - np.exp(-C))
         length = p.stroke_length * Lx
         spacing = p.patch_spacing * p.pen_width
@@ -224,6 +227,7 @@ class Salient(Controller):
             "salient_lines": len(lines),
             "shading_strokes": len(patches),
             "feedback_rounds": rounds,
+            "tone_gain": gain,
             "lighter_than_target_max": float(E.max()),
             "speed_m_s": speed,
             "independent_processes": len(self.processes),
