@@ -249,10 +249,24 @@ def timed_plan(strokes: list[np.ndarray], problem: Problem, dynamics, speed: flo
                info: dict) -> Plan:
     """The strokes drawn in order from the pen's start at ≤ ``speed`` (pen-up travel too),
     sampled at dt over the duration. What does not fit is cut off (``info['cut_strokes']``);
-    time left at the end is spent resting with the pen up where it stopped."""
+    a drawing that needs less time than the duration is drawn slower to fill it
+    (``info['drawing_speed_m_s']``, ``info['time_needed_s']`` at the full speed); what is
+    left after that is spent resting with the pen up where it stopped."""
     N, dt = problem.steps, problem.dt
     h = step_length(speed, dt)
     here = np.asarray(dynamics.pen(problem.x0), dtype=float)
+    strokes = [s for s in strokes if len(s) >= 2]
+    need = steps_of(strokes, here, h)
+    info["time_needed_s"] = need * dt  # at the full speed
+    if 0 < need < N:
+        # Done early: draw slower, so the drawing takes the whole time. The pen's time density
+        # then follows its ink (what ε judges), instead of resting on one point at the end.
+        lo, hi = h * need / N, h  # the slowest step length that still fits, by bisection
+        for _ in range(24):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if steps_of(strokes, here, mid) <= N else (mid, hi)
+        h = hi
+    info["drawing_speed_m_s"] = h / dt
     pts = [here[None, :]]
     down = [np.zeros(1, bool)]
     used = drawn = 0

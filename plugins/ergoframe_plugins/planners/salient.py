@@ -9,14 +9,16 @@ open-loop variant of Tresset & Fol Leymarie's "Paul" (2013), as a planner.
 2. *Shading by computational feedback*: the ink so far is simulated on a coarse grid (each
    stroke adds pen width × length of coverage c to the cells it crosses; darkness 1 − e^(−c),
    as overlapping strokes darken paper), and the next shading stroke goes where the drawing is
-   lighter than the target by the most: a small zig-zag patch of parallel lines along the
-   local isophote (the direction of constant tone), jittered by the seed. Patches are placed
-   in batches, each batch ordered to cut travel, until the drawing time is used up or the
-   drawing is nowhere lighter than the target by more than ``tolerance``.
+   lighter than the target by the most, both averaged over a stroke's footprint: a small
+   zig-zag patch of parallel lines along the local isophote (the direction of constant tone),
+   jittered by the seed, its lines spaced so they add the coverage missing there (wide apart
+   for a light tone). Patches are placed in batches, each batch ordered to cut travel, until
+   the drawing time is used up or the drawing is nowhere lighter than the target by more than
+   ``tolerance``.
 
 The target tone is the density, scaled down when the budget's ink could not reach it (a
-darkness the budget cannot buy is not asked for), capped at 0.9; a light image is done before
-the time is up, and the pen rests.
+darkness the budget cannot buy is not asked for), capped at 0.9; a drawing finished early is
+drawn slower so it takes the whole time (as the classic planner).
 """
 from __future__ import annotations
 
@@ -50,11 +52,11 @@ class SalientParams(BaseModel):
     feedback_px: int = Field(128, ge=16, le=512, description="width of the simulated-ink grid, cells")
     stroke_length: float = Field(0.05, gt=0, le=0.5, description="shading stroke length, fraction of canvas width")
     patch_lines: int = Field(3, ge=1, le=32, description="parallel lines per shading stroke (a zig-zag)")
-    patch_spacing: float = Field(4.0, gt=0, description="spacing of a patch's lines, pen widths")
+    patch_spacing: float = Field(4.0, gt=0, description="closest spacing of a patch's lines (darkest tone), pen widths")
     hatch_angle: float = Field(45.0, description="shading direction where the tone is flat, degrees")
     jitter_deg: float = Field(15.0, ge=0, description="random turn of each shading stroke, degrees (seeded)")
-    batch: int = Field(256, ge=1, description="shading strokes placed per feedback round before ordering")
-    tolerance: float = Field(0.02, ge=0, description="stop when the drawing is nowhere lighter than this")
+    batch: int = Field(128, ge=1, description="shading strokes placed per feedback round before ordering")
+    tolerance: float = Field(0.005, ge=0, description="stop when the drawing is nowhere lighter than this")
 
 
 def _deposit(C: np.ndarray, pts: np.ndarray, size, cell: float, width: float) -> tuple[slice, slice]:
@@ -183,10 +185,23 @@ class Salient(Controller):
         for c in lines:
             _deposit(C, c, size, cell, p.pen_width)
         ink_area = p.pen_width * speed * problem.duration * 0.85  # leave some time for pen-up travel
-        # never darker than the image asks; lighter when the budget cannot buy its tones
-        gain = min(1.0, _tone_gain(T, ink_area, cell))
-        target = np.minimum(gain * T, MAX_TONE)
-        E = target - (1 - np.exp(-C))
+        # Tones are compared over a patch's footprint (Gaussian σ = a quarter stroke length):
+        # one stroke is far darker than a light tone where it lies, so cell by cell every
+        # light cell would look done after one stroke; averaged, strokes spread as the tone asks.
+        sb = max(0.5, 0.25 * p.stroke_length * Lx / cell)
+        m = int(math.ceil(3 * sb))
+
+        def aim(ink_area):
+            """The target tone for this much ink (never darker than the image asks), blurred,
+            and the deficit field."""
+            gain = min(1.0, _tone_gain(T, ink_area, cell))
+            target = np.minimum(gain * T, MAX_TONE)
+            Tb = cv2.GaussianBlur(target, (0, 0), sb)
+            return gain, target, Tb, Tb - cv2.GaussianBlur(1 - np.exp(-C), (0, 0), sb)
+
+        gain, target, Tb, E = aim(ink_area)
+        shade_len = 0.0
+        shade_steps = 0
         length = p.stroke_length * Lx
         spacing = p.patch_spacing * p.pen_width
         patches: list[np.ndarray] = []
@@ -195,16 +210,24 @@ class Salient(Controller):
         while not done and used < N:
             batch = []
             for _ in range(p.batch):
-                i = int(np.argmax(E))
+                i = int(np.argmax(E))  # where the drawing is lighter than the target by the most
                 r, col = divmod(i, Wc)
                 if E[r, col] <= p.tolerance:
                     done = True
                     break
                 centre = np.array([(col + rng.uniform()) * cell, Ly - (r + rng.uniform()) * cell])
                 angle = iso[r, col] + math.radians(p.jitter_deg) * rng.standard_normal()
-                patch = _patch(centre, angle, length, p.patch_lines, spacing, size)
+                # hatching as tone: lines as far apart as the missing coverage asks (w / Δc),
+                # so a light tone is sparse lines rather than a few dark patches
+                missing = math.log((1 - (1 - math.exp(-C[r, col]))) / (1 - target[r, col]))
+                gap = min(max(p.pen_width / max(missing, 1e-6), spacing), length / p.patch_lines)
+                patch = _patch(centre, angle, length, p.patch_lines, gap, size)
                 rs, cs = _deposit(C, patch, size, cell, p.pen_width)
-                E[rs, cs] = target[rs, cs] - (1 - np.exp(-C[rs, cs]))
+                r0, r1 = max(0, rs.start - m), min(Hc, rs.stop + m)  # what the blur changes
+                c0, c1 = max(0, cs.start - m), min(Wc, cs.stop + m)
+                R0, R1, C0, C1 = max(0, r0 - m), min(Hc, r1 + m), max(0, c0 - m), min(Wc, c1 + m)
+                Db = cv2.GaussianBlur(1 - np.exp(-C[R0:R1, C0:C1]), (0, 0), sb)
+                E[r0:r1, c0:c1] = Tb[r0:r1, c0:c1] - Db[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
                 batch.append(patch)
             rounds += 1
             batch, _ = order_strokes(batch, here, True)
@@ -215,7 +238,14 @@ class Salient(Controller):
                     break
                 patches.append(s)
                 used += more
+                shade_steps += more
+                shade_len += float(np.hypot(*np.diff(s, axis=0).T).sum())
                 here = s[-1]
+            if not done and shade_steps:
+                # re-aim with the ink the remaining time can really lay, at the pen-down
+                # length per step the strokes so far achieved (travel and timing included)
+                laid = float(C.sum()) * cell**2
+                gain, target, Tb, E = aim(laid + p.pen_width * shade_len / shade_steps * (N - used))
             if progress:
                 progress(0.2 + 0.75 * min(1.0, used / N))
 
