@@ -20,7 +20,7 @@ from . import registry
 from .errors import UsageError
 from .score import Score, read_run, score
 
-__all__ = ["compare", "Comparison", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
+__all__ = ["compare", "Comparison", "figure", "draw_with_target", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
 
 DEFAULT_PLANNERS = ("cfec", "eisac", "pto", "classic", "salient")
 TABLE_COLUMNS = ("planner", "metric", "metric_ratio", "ssim_64", "tone_correlation_64", "structure_256",
@@ -142,8 +142,9 @@ def table_markdown(rows: list[dict[str, Any]], columns=TABLE_COLUMNS) -> str:
 
 
 def figure(result: Comparison, path, title: str = "") -> None:
-    """Drawings side by side, their reconstructions φ̂ under them (with ε), and ε(t) of each
-    run's pen path (the time-based ε of summary.json's metric_final)."""
+    """Drawings side by side, their reconstructions φ̂ of the ink under them (with the ink's
+    ε), and below ε(t) of each run's pen path (metric.csv: the time-based ε whose last value
+    is summary.json's metric_final; pen-up travel included)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,8 +152,18 @@ def figure(result: Comparison, path, title: str = "") -> None:
 
     names = list(result.scores)
     n = len(names)
-    fig = Figure(figsize=(3.0 * (n + 1), 6.6), dpi=100, layout="constrained")
-    axes = fig.subplots(2, n + 1, squeeze=False)
+    fig = Figure(figsize=(3.0 * (n + 1), 9.0), dpi=100, layout="constrained")
+    grid = fig.add_gridspec(3, n + 1, height_ratios=[1, 1, 0.6])
+    axes = np.array([[fig.add_subplot(grid[i, j]) for j in range(n + 1)] for i in range(2)])
+    curve = fig.add_subplot(grid[2, :])
+    for name, (t, eps) in result.metric_curves.items():
+        ok = eps > 0
+        curve.semilogy(t[ok], eps[ok], lw=1.2, label=name)
+    curve.set_xlabel("t [s]")
+    curve.set_ylabel("ε of the pen path")
+    curve.grid(True, which="both", alpha=0.3)
+    if result.metric_curves:
+        curve.legend(fontsize=8)
     first = result.scores[names[0]] if names else None
     if first is not None:
         Lx, Ly = first.basis.size

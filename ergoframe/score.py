@@ -28,6 +28,7 @@ Numbers (keys of :func:`scorecard`):
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import re
@@ -39,7 +40,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from . import render
+from . import registry, render
 from .basis import Basis
 from .errors import InputError, UsageError
 from .target import Target, load_image
@@ -364,7 +365,7 @@ def read_drawing(path, *, size=None, pen_width: float | None = None, profile=Non
         raise InputError(f"{p}: no such file or run directory")
     suffix = p.suffix.lower()
     if suffix == ".svg":
-        return read_svg(p, pen_width=pen_width, **kw)
+        return read_svg(p, pen_width=pen_width, profile=profile, **kw)
     if suffix in GCODE_SUFFIXES:
         return read_gcode(p, pen_width=pen_width, profile=profile, **kw)
     return read_raster(p, size=size)
@@ -456,13 +457,16 @@ def _points_d(points: str, closed: bool) -> str:
     return d + " Z" if closed else d
 
 
-def read_svg(path, *, pen_width: float | None = None, frame=None, tolerance_m: float = 1e-4) -> Drawing:
+def read_svg(path, *, pen_width: float | None = None, frame=None, profile=None,
+             tolerance_m: float = 1e-4) -> Drawing:
     """An SVG drawing: every ``path``, ``polyline``, ``polygon``, ``line``, ``rect``,
     ``circle`` and ``ellipse`` that is drawn (not in ``defs``, not ``display:none``, not
     ``stroke:none``) becomes strokes, one per subpath, curves flattened within
     ``tolerance_m``; group and element transforms apply. The canvas is the page (the
-    ``viewBox``, or ``width``/``height``), or ``frame`` = (x, y, w, h) in user units. The pen
-    width is ``pen_width``, else the first stroke width found, else 0.4 mm.
+    ``viewBox``, or ``width``/``height``), or ``frame`` = (x, y, w, h) in user units, or the
+    canvas of a plotter ``profile`` on its paper (the SVG a gcode run writes: millimetres, the
+    bed as the page). The pen width is ``pen_width``, else the profile's, else the first stroke
+    width found, else 0.4 mm.
 
     A file that is not well-formed XML, or a malformed ``d``, ``points`` or transform, is an
     InputError naming the file and the line."""
@@ -535,6 +539,14 @@ def read_svg(path, *, pen_width: float | None = None, frame=None, tolerance_m: f
         m_per_unit = _length_m(root["height"], where) / vh
     else:
         m_per_unit = _UNITS_M["px"]
+    if profile is not None and frame is None:
+        prof, (params, placement) = _plotter(profile)
+        _, to_paper = placement(params, prof.size)
+        mm = {"mm": 1.0, "in": 25.4}[params.units] * 1e-3 / m_per_unit  # user units per machine unit
+        sx, sy = to_paper[0, 0] * prof.size[0], to_paper[1, 1] * prof.size[1]
+        paper_h = params.paper[1]
+        frame = (to_paper[0, 2] * mm, (paper_h - to_paper[1, 2] - sy) * mm, sx * mm, sy * mm)
+        pen_width = prof.pen.width if pen_width is None else pen_width
     fx, fy, fw, fh = (vx, vy, vw, vh) if frame is None else (float(v) for v in frame)
     size = (fw * m_per_unit, fh * m_per_unit)
     tol_units = tolerance_m / m_per_unit
@@ -615,6 +627,21 @@ def _gcode_words(raw: str, path: Path, n: int) -> list[tuple[str, float]]:
     return words
 
 
+def _plotter(profile):
+    """(profile, (backend params, machine_transform)) of a robot profile whose backend writes
+    G-code: its module's ``machine_transform(params, size)`` places the canvas on the bed."""
+    from .profile import load_profile
+
+    prof = profile if hasattr(profile, "backend") else load_profile(profile)
+    backend = registry.load("backend", prof.backend.name)
+    placement = getattr(importlib.import_module(backend.__module__), "machine_transform", None)
+    fields = getattr(backend.Params, "model_fields", {})
+    if placement is None or not {"pen_up", "pen_down", "units"} <= set(fields):
+        raise UsageError(f"profile '{prof.name}' drives backend '{prof.backend.name}', which does not "
+                         "write G-code (no pen_up/pen_down lines, no machine_transform)")
+    return prof, (backend.Params(**prof.backend.params), placement)
+
+
 def read_gcode(path, *, profile=None, pen: str = "auto", z_down: float | None = None,
                pen_width: float | None = None, frame=None) -> Drawing:
     """A pen-plotter G-code file: G0/G1 moves with X/Y (G90/G91, G20/G21), the pen lowered
@@ -625,7 +652,8 @@ def read_gcode(path, *, profile=None, pen: str = "auto", z_down: float | None = 
     robots/marlin_plotter.yaml), ``g1`` (G1 draws, G0 travels), or ``auto``: servo if the file
     has M3/M4/M5, else z if it moves Z, else g1. With a ``profile`` (a gcode-backend robot
     profile, or its name) its pen_down/pen_up command lines set the pen, its canvas is the
-    frame (the backend's canvas-to-machine placement inverted) and its pen width is used.
+    frame (the backend's canvas-to-machine placement, its module's ``machine_transform``,
+    inverted) and its pen width is used.
     Without one, the frame is ``frame`` = (x, y, w, h) in machine units, else the bounding box
     of the pen-down moves (right only if the drawing reaches its canvas's edges).
 
@@ -641,16 +669,9 @@ def read_gcode(path, *, profile=None, pen: str = "auto", z_down: float | None = 
 
     prof = prof_params = None
     if profile is not None:
-        from .profile import load_profile
-
-        prof = profile if hasattr(profile, "backend") else load_profile(profile)
-        if prof.backend.name != "gcode":
-            raise UsageError(f"profile '{prof.name}' drives backend '{prof.backend.name}', not a G-code plotter")
-        from ergoframe_plugins.backends.gcode import Params as GcodeParams
-
-        prof_params = GcodeParams(**prof.backend.params)
-        down_lines = {" ".join(s.split()).upper() for s in prof_params.pen_down}
-        up_lines = {" ".join(s.split()).upper() for s in prof_params.pen_up}
+        prof, prof_params = _plotter(profile)
+        down_lines = {" ".join(s.split()).upper() for s in prof_params[0].pen_down}
+        up_lines = {" ".join(s.split()).upper() for s in prof_params[0].pen_up}
         pen_width = prof.pen.width if pen_width is None else pen_width
     codes = {(w, v) for ws in parsed for w, v in ws if w in "GM"}
     zs = [v for ws in parsed for w, v in ws if w == "Z"]
@@ -736,12 +757,11 @@ def _gcode_drawing(path, strokes, travel_mm, params, prof, frame, pen_width, mod
     """Machine millimetres → the canvas frame (metres, y up)."""
     polys = [np.array(s, dtype=float) for s in strokes if len(s) > 1]
     if params is not None:
-        from ergoframe_plugins.backends.gcode import MM_PER_UNIT, machine_transform
-
+        params, placement = params
         size = prof.size
-        A, _ = machine_transform(params, size)
+        A, _ = placement(params, size)
         inv = np.linalg.inv(A)
-        per_unit = MM_PER_UNIT[params.units]
+        per_unit = {"mm": 1.0, "in": 25.4}[params.units]
         polys = [(p / per_unit) @ inv[:2, :2].T + inv[:2, 2] for p in polys]
         travel = travel_mm / per_unit * abs(np.linalg.det(inv[:2, :2])) ** 0.5
     else:

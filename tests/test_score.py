@@ -134,6 +134,9 @@ def test_run_svg_gcode_and_png_of_one_drawing_score_alike(plotter_run):
     # the SVG's page is the A4 sheet; the canvas sits inside the 10 mm margins
     m = prof.backend.params["margin"]
     svg = S.scorecard(S.read_svg(plotter_run / "drawing.svg", frame=(m, m, 210 - 2 * m, 297 - 2 * m)), portrait)
+    by_profile = S.read_svg(plotter_run / "drawing.svg", profile="plotter")
+    assert by_profile.size == pytest.approx(prof.size)
+    assert S.scorecard(by_profile, portrait)["metric"] == pytest.approx(svg["metric"], rel=1e-6)
     png = S.scorecard(S.read_drawing(plotter_run / "drawing.png", size=prof.size), portrait)
     assert run["robot_seconds"] > 30  # the plotter's estimate, not the plan's duration
     for other in (gcode, svg, png):
