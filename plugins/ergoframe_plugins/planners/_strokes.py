@@ -262,6 +262,10 @@ def timed_plan(strokes: list[np.ndarray], problem: Problem, dynamics, speed: flo
         # Done early: draw slower, so the drawing takes the whole time. The pen's time density
         # then follows its ink (what ε judges), instead of resting on one point at the end.
         lo, hi = h * need / N, h  # the slowest step length that still fits, by bisection
+        for _ in range(20):  # short segments take a whole step at any speed: widen the bracket
+            if steps_of(strokes, here, lo) > N:
+                break
+            hi, lo = lo, lo / 2
         for _ in range(24):
             mid = 0.5 * (lo + hi)
             lo, hi = (lo, mid) if steps_of(strokes, here, mid) <= N else (mid, hi)
