@@ -247,3 +247,20 @@ def test_raster_paper_is_made_white(tmp_path):
     d = S.read_raster(tmp_path / "scan.png", size=SIZE)
     assert d.raster.max() == pytest.approx(1.0) and d.raster.min() < 0.15
     assert S.scorecard(d, g.astype(float) / 255)["ink_fraction"] == pytest.approx(40 * 60 / (200 * 180), rel=0.1)
+
+
+def test_gallery_ships_varied_free_images_with_sources():
+    from ergoframe import gallery
+    from ergoframe.target import load_image
+
+    entries = gallery.entries()
+    assert len(entries) >= 10
+    sources = (gallery.path(entries[0]["name"]).parent / "SOURCES.md").read_text()
+    for e in entries:
+        g = load_image(gallery.path(e["name"]))
+        assert max(g.shape) <= 640 and g.std() > 0.05, e["name"]
+        assert any(w in e["licence"] for w in ("public domain", "CC0", "no third-party")), e["name"]
+        assert f"`{e['file']}`" in sources and e["licence"] in sources
+    kinds = " ".join(e["kind"] for e in entries)
+    for word in ("portrait", "busy", "grey", "dark", "animal", "objects", "night", "landscape", "line drawing", "text"):
+        assert word in kinds, word
