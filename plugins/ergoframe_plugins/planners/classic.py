@@ -194,7 +194,7 @@ class Classic(Controller):
             "planner": "classic (Calinon et al. 2005: edges + binarisation + hatching)",
             "target_source": source,
             "contours_found": int(found),
-            "contours_kept": len(contours) ,
+            "contours_drawn": len(contours),
             "contours_dropped_for_time": int(dropped),
             "fill_fraction": float(mask.mean()),
             "hatch_strokes": len(hatches),
