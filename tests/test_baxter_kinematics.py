@@ -8,7 +8,7 @@ from ergoframe.errors import PlanningError, ProfileError, UnknownPluginError
 from ergoframe.profile import load_profile
 from ergoframe_plugins.backends.baxter import BaxterBackend, BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.kinematics import ArmModel, urdf_limits
-from ergoframe_plugins.backends.baxter.motion import pen_lift_segment
+from ergoframe_plugins.backends.baxter.planning import pen_lift_segment
 
 SIZE = (0.4, 0.3)
 

@@ -17,7 +17,7 @@ import yaml
 from ergoframe.draw import draw
 from ergoframe.rundir import read_csv
 from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.baxter.motion import PHASES
+from ergoframe_plugins.backends.baxter.planning import PHASES
 from ergoframe_plugins.backends.baxter.stream import StopRequest
 from ergoframe_plugins.transports.udp import UdpTransport
 

@@ -18,8 +18,10 @@ from ergoframe.errors import ErgoframeError, PlanningError
 from ergoframe.interfaces import Backend, Execution
 
 from .kinematics import JOINTS, ArmModel, urdf_limits
-from .motion import PHASES, Board, Limits, Motion, pen_lift_segment, plan_motion, smooth_path
+from .board import Board
+from .planning import PHASES, Motion, pen_lift_segment, plan_motion, smooth_path
 from .stream import StopRequest, Streamer, StreamResult, stop_on_signals
+from .timing import Limits
 
 __all__ = ["BaxterBackend", "BaxterPipeline", "BaxterParams", "StreamStopped"]
 

@@ -21,7 +21,8 @@ import numpy as np
 
 from ergoframe.errors import ErgoframeError
 
-from .motion import PHASES, Limits, Segment
+from .planning import PHASES
+from .timing import Limits, Segment
 
 __all__ = ["StreamResult", "Streamer", "StopRequest", "stop_on_signals"]
 

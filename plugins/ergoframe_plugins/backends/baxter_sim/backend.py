@@ -22,7 +22,7 @@ from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
 
 from ..baxter.backend import BaxterParams, BaxterPipeline, StreamStopped, motion_summary
-from ..baxter.motion import PHASES
+from ..baxter.planning import PHASES
 from ..baxter.stream import StopRequest, stop_on_signals
 from .ink import InkGrid, ink_likeness, overlay
 from .world import SimWorld, WorldConfig, project

@@ -29,7 +29,7 @@ import numpy as np
 from ergoframe.errors import PlanningError, PluginError, UsageError
 
 from ..baxter.kinematics import JOINTS, pen_tip_placement, urdf_path
-from ..baxter.motion import Board
+from ..baxter.board import Board
 
 __all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepared_urdf"]
 
