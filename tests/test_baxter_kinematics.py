@@ -1,14 +1,18 @@
 """Baxter kinematics, reachability and profile validation, on the real URDF with Pinocchio."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
-from ergoframe.errors import PlanningError, ProfileError, UnknownPluginError
+from ergoframe.errors import ErgoframeError, PlanningError, ProfileError, UnknownPluginError
 from ergoframe.profile import load_profile
 from ergoframe_plugins.backends.baxter import BaxterBackend, BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.kinematics import ArmModel, urdf_limits
 from ergoframe_plugins.backends.baxter.planning import pen_lift_segment
+from ergoframe_plugins.backends.baxter.stream import Streamer
+from ergoframe_plugins.backends.baxter.timing import TimeLaw
 
 SIZE = (0.4, 0.3)
 
@@ -149,3 +153,14 @@ def test_a_warm_solve_that_stalls_is_finished_without_flipping(pipe):
     motion = pipe.solve(t, xy, SIZE)
     Q = motion.segments[2].q
     assert motion.segments[2].phase == "draw" and pipe.arm.margins(Q).min() > 0.05
+
+
+@pytest.mark.parametrize("module, call, match", [
+    ("ruckig", lambda: Streamer(BaxterPipeline(BaxterParams()).limits, 0.01, 0.02), r"needs Ruckig \(pip install ruckig\)"),
+    ("toppra", lambda: TimeLaw(np.zeros((3, 7)), 0.1, None), r"needs toppra \(pip install toppra\)"),
+    ("pinocchio", lambda: ArmModel("right"), r"needs Pinocchio \(pip install pin\)"),
+])
+def test_a_missing_dependency_says_what_to_install(monkeypatch, module, call, match):
+    monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails
+    with pytest.raises(ErgoframeError, match=r"the baxter backend " + match):
+        call()

@@ -19,6 +19,8 @@ import numba
 
 from ergoframe.errors import PlanningError, PluginError
 
+from .dependencies import require
+
 __all__ = ["JOINTS", "ArmModel", "urdf_path", "urdf_limits", "IKFailure"]
 
 JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
@@ -134,11 +136,8 @@ def _spd_solve(A, b):
 
 
 def _pin():
-    try:
-        import pinocchio
-    except ImportError as exc:  # the plugin is listed as broken, with this reason
-        raise PluginError(f"the baxter backend needs Pinocchio (pip install pin): {exc}") from None
-    return pinocchio
+    # PluginError: at plugin load the plugin is listed as broken, with this reason.
+    return require("pinocchio", "Pinocchio", "pin", PluginError)
 
 
 def urdf_path() -> tuple[Path, Path]:

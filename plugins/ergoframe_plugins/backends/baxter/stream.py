@@ -21,6 +21,7 @@ import numpy as np
 
 from ergoframe.errors import ErgoframeError
 
+from .dependencies import require
 from .planning import PHASES
 from .timing import Limits, Segment
 
@@ -89,14 +90,6 @@ class StreamResult:
         return self.phase == PHASES.index(name)
 
 
-def _ruckig():
-    try:
-        import ruckig
-    except ImportError as exc:
-        raise ErgoframeError(f"the baxter backend needs Ruckig (pip install ruckig): {exc}") from None
-    return ruckig
-
-
 class Streamer:
     """Streams references through Ruckig at period ``dt``; ``lookahead`` in seconds.
 
@@ -107,7 +100,7 @@ class Streamer:
     """
 
     def __init__(self, limits: Limits, dt: float, lookahead: float, replan: float = 0.005):
-        self.rk = _ruckig()
+        self.rk = require("ruckig", "Ruckig", "ruckig", ErgoframeError)
         self.limits = limits
         self.dt = float(dt)
         self.L = max(1, int(round(lookahead / dt)))

@@ -15,6 +15,8 @@ import numpy as np
 
 from ergoframe.errors import PlanningError
 
+from .dependencies import require
+
 __all__ = ["Limits", "Segment", "TimeLaw", "parametrize"]
 
 
@@ -64,16 +66,6 @@ MAX_REPAIRS = 15
 GRID_STEP = 0.02
 
 
-def _toppra():
-    try:
-        import toppra
-        import toppra.algorithm
-        import toppra.constraint
-    except ImportError as exc:
-        raise PlanningError(f"the baxter backend needs toppra (pip install toppra): {exc}") from None
-    return toppra
-
-
 class TimeLaw:
     """A joint path q(s) (C² cubic spline through the knots) and its timing s(t).
 
@@ -86,7 +78,7 @@ class TimeLaw:
 
     def __init__(self, Q: np.ndarray, h: float, limits: Limits, max_rate: float = 1.0,
                  grid_step: float = GRID_STEP):
-        self.tp = _toppra()
+        self.tp = require("toppra", "toppra", "toppra", PlanningError, submodules=("algorithm", "constraint"))
         self.Q = Q
         knots = np.arange(len(Q)) * h
         self.limits = limits

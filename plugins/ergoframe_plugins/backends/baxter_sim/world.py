@@ -30,6 +30,7 @@ from ergoframe.errors import PlanningError, PluginError, UsageError
 
 from ..baxter.kinematics import JOINTS, pen_tip_placement, urdf_path
 from ..baxter.board import Board
+from ..baxter.dependencies import require
 
 __all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepared_urdf"]
 
@@ -43,12 +44,9 @@ PEN_TIP_TOLERANCE = 0.002
 
 
 def pybullet_module():
-    try:
-        with _quiet(sys.stderr):  # "pybullet build time: …", printed by its C++ side on import
-            import pybullet
-    except ImportError as exc:  # the plugin is then listed as broken with this reason
-        raise PluginError(f"the baxter_sim backend needs PyBullet (pip install pybullet): {exc}") from None
-    return pybullet
+    with _quiet(sys.stderr):  # "pybullet build time: …", printed by its C++ side on import
+        # PluginError: at plugin load the plugin is listed as broken, with this reason.
+        return require("pybullet", "PyBullet", "pybullet", PluginError, needed_by="the baxter_sim backend")
 
 
 @contextmanager
