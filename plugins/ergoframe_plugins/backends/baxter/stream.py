@@ -25,7 +25,7 @@ from .dependencies import require
 from .planning import PHASES
 from .timing import Limits, Segment
 
-__all__ = ["StreamResult", "Streamer", "StopRequest", "stop_on_signals"]
+__all__ = ["StreamResult", "Streamer", "StopRequest", "StreamStopped", "stop_on_signals"]
 
 _STOP_TICKS_MAX = 100_000  # a braking that takes longer than this is a bug, not a stop
 
@@ -44,6 +44,17 @@ class StopRequest:
 
     def is_set(self) -> bool:
         return self._event.is_set()
+
+
+class StreamStopped(ErgoframeError):
+    """The stream was stopped safely (signal or transport failure); no run is written."""
+
+    def __init__(self, msg: str, reason: str, result: StreamResult | None = None):
+        super().__init__(msg)
+        self.reason, self.result = reason, result
+        # Shell convention for a process ended by a signal: 128 + its number.
+        sig = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(reason)
+        self.exit_code = 128 + int(sig) if sig is not None else 1
 
 
 @contextmanager

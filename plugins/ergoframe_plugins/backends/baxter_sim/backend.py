@@ -21,9 +21,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
 
-from ..baxter.backend import BaxterParams, BaxterPipeline, StreamStopped, motion_summary
+from ..baxter.params import BaxterParams
+from ..baxter.pipeline import BaxterPipeline, motion_summary
 from ..baxter.planning import PHASES
-from ..baxter.stream import StopRequest, stop_on_signals
+from ..baxter.stream import StopRequest, StreamStopped, stop_on_signals
 from .ink import InkGrid, ink_likeness, overlay
 from .world import SimWorld, WorldConfig, project
 
