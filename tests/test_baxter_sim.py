@@ -21,7 +21,8 @@ from ergoframe_plugins.backends.baxter.kinematics import urdf_path
 from ergoframe_plugins.backends.baxter_sim import BaxterSimBackend, SimWarning
 from ergoframe_plugins.backends.baxter_sim import backend as sim_backend
 from ergoframe_plugins.backends.baxter_sim.ink import InkGrid, ink_likeness
-from ergoframe_plugins.backends.baxter_sim.world import SimWorld, prepared_urdf
+from ergoframe_plugins.backends.baxter_sim.urdf import prepared_urdf
+from ergoframe_plugins.backends.baxter_sim.world import SimWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "robots" / "baxter_sim.yaml"

@@ -1,23 +1,20 @@
-"""The PyBullet world: Baxter from example-robot-data, a marker fixed to the gripper, a board.
+"""The PyBullet world: Baxter with the marker of urdf.py, and a board.
 
-The pen is a link of the robot (a fixed joint to ``<side>_gripper``), so it is as rigid as
-the arm; its tip is a sphere whose contact is made compliant (``tip_stiffness``), as a felt
-tip is. The board is a static box whose front face lies ``press_depth`` in front of the plane
-the planner drew on, so position control presses the tip into it by about that much.
-Collisions: robot links against the board only (self-collision off, as on the real arm's
-planner); the finger boxes end ~5 mm past the gripper, ~115 mm behind the pen tip (measured).
-Only the drawing arm moves: the other arm, the head and the fingers are welded at their zero
-posture (fixed joints), which is what their servos held anyway, and PyBullet merges every
-fixed link into its parent, so the pen is part of the ``<side>_wrist`` body and the robot has
-seven links: each physics step costs ~24 µs instead of ~180 µs (Featherstone's cost grows with
-the links and motors). The tip is the wrist frame times the URDF's fixed offset to the pen tip.
-The merged base (torso, head, other arm) is static, and PyBullet makes no contacts between two
-static bodies, so a board that cuts into it is refused when the world is built.
+The pen tip's contact is made compliant (``tip_stiffness``), as a felt tip is. The board is
+a static box whose front face lies ``press_depth`` in front of the plane the planner drew on,
+so position control presses the tip into it by about that much. Collisions: robot links
+against the board only (self-collision off, as on the real arm's planner); the finger boxes
+end ~5 mm past the gripper, ~115 mm behind the pen tip (measured). PyBullet merges every
+fixed link of the welded URDF into its parent, so the pen is part of the ``<side>_wrist``
+body and the robot has seven links: each physics step costs ~24 µs instead of ~180 µs
+(Featherstone's cost grows with the links and motors). The tip is the wrist frame times the
+URDF's fixed offset to the pen tip. The merged base (torso, head, other arm) is static, and
+PyBullet makes no contacts between two static bodies, so a board that cuts into it is
+refused when the world is built.
 """
 from __future__ import annotations
 
 import os
-import re
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -28,15 +25,13 @@ import numpy as np
 
 from ergoframe.errors import PlanningError, PluginError, UsageError
 
-from ..baxter.kinematics import JOINTS, pen_tip_placement, urdf_path
 from ..baxter.board import Board
 from ..baxter.dependencies import require
+from ..baxter.kinematics import JOINTS, pen_tip_placement
+from .urdf import PEN_BODY_RADIUS, prepared_urdf
 
-__all__ = ["SimWorld", "WorldConfig", "pybullet_module", "check_meshes", "prepared_urdf"]
+__all__ = ["SimWorld", "WorldConfig", "pybullet_module", "project"]
 
-PEN_LINK = "pen"
-PEN_BODY_RADIUS = 0.009  # a whiteboard marker's barrel, m
-TIP_CLEARANCE = 0.015  # the barrel's collision ends this far behind the tip: only the tip touches
 # A wrist contact is the pen's within this of its barrel (the finger pads start ~10.2 mm off
 # the pen axis, the barrel's surface is at 9 mm) and from 2 mm past the tip to the gripper.
 PEN_CONTACT_TOLERANCE = 0.0005
@@ -68,65 +63,6 @@ def _quiet(stream=None):
     finally:
         os.dup2(saved, fd)
         os.close(saved)
-
-
-def check_meshes(urdf: Path, share: Path) -> list[Path]:
-    """Every mesh the URDF names, resolved; PluginError naming the first missing one."""
-    text = urdf.read_text()
-    paths = []
-    for uri in sorted(set(re.findall(r'filename="([^"]+)"', text))):
-        p = share / uri[len("package://"):] if uri.startswith("package://") else (urdf.parent / uri)
-        if not p.is_file():
-            raise PluginError(f"the Baxter URDF {urdf} names the mesh {p}, which does not exist: reinstall "
-                              "example-robot-data (pip install --force-reinstall example-robot-data)")
-        paths.append(p)
-    return paths
-
-
-def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Path | None = None,
-                  share: Path | None = None) -> str:
-    """The URDF text with absolute mesh paths, a pen link fixed to ``<side>_gripper`` and every
-    joint but the drawing arm's seven welded (type fixed)."""
-    if urdf_file is None:
-        urdf_file, share = urdf_path()
-    if not urdf_file.is_file():
-        raise PluginError(f"no Baxter URDF at {urdf_file}: install example-robot-data (pip install example-robot-data)")
-    share = share if share is not None else urdf_file.parent
-    check_meshes(urdf_file, share)
-    text = urdf_file.read_text().replace('filename="package://', f'filename="{share.as_posix()}/')
-    text = _weld_all_but(text, {f"{side}_{j}" for j in JOINTS})
-    L, r = pen_length, pen_radius
-    barrel = L - TIP_CLEARANCE
-    pen = f"""
-  <link name="{PEN_LINK}">
-    <inertial><origin xyz="0 0 {L / 2:.6f}"/><mass value="0.02"/>
-      <inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="1e-6"/></inertial>
-    <visual><origin xyz="0 0 {barrel / 2:.6f}"/><geometry><cylinder radius="{PEN_BODY_RADIUS}" length="{barrel:.6f}"/></geometry>
-      <material name="pen_barrel"><color rgba="0.92 0.92 0.95 1"/></material></visual>
-    <visual><origin xyz="0 0 {barrel + TIP_CLEARANCE / 2:.6f}"/>
-      <geometry><cylinder radius="{max(r, 0.002):.6f}" length="{TIP_CLEARANCE:.6f}"/></geometry>
-      <material name="pen_tip"><color rgba="0.05 0.1 0.45 1"/></material></visual>
-    <collision><origin xyz="0 0 {barrel / 2:.6f}"/><geometry><cylinder radius="{PEN_BODY_RADIUS}" length="{barrel:.6f}"/></geometry></collision>
-    <collision><origin xyz="0 0 {L - r:.6f}"/><geometry><sphere radius="{r:.6f}"/></geometry></collision>
-  </link>
-  <joint name="{side}_pen_fixed" type="fixed">
-    <parent link="{side}_gripper"/><child link="{PEN_LINK}"/><origin xyz="0 0 0" rpy="0 0 0"/>
-  </joint>
-</robot>"""
-    head, sep, _ = text.rpartition("</robot>")
-    if not sep:
-        raise PluginError(f"{urdf_file} is not a URDF (no </robot>)")
-    return head + pen
-
-
-def _weld_all_but(urdf: str, moving: set[str]) -> str:
-    def weld(m: re.Match) -> str:
-        tag = m.group(0)
-        name = re.search(r'name="([^"]+)"', tag)
-        if name and name.group(1) in moving:
-            return tag
-        return re.sub(r'type="(revolute|prismatic|continuous)"', 'type="fixed"', tag)
-    return re.sub(r"<joint\b[^>]*>", weld, urdf)
 
 
 @dataclass(frozen=True)
@@ -190,6 +126,17 @@ class SimWorld:
         p, cfg, c = self.p, self.cfg, self.client
         p.setTimeStep(cfg.physics_dt, physicsClientId=c)
         p.setGravity(0.0, 0.0, -9.81 if cfg.gravity else 0.0, physicsClientId=c)
+        self._load_robot()
+        self._tune_joints_and_tip()
+        self._make_board()
+        if p.getClosestPoints(self.robot, self.board, 0.0, linkIndexA=-1, physicsClientId=c):
+            raise PlanningError("the board cuts into Baxter's body (torso, head or the other arm): move "
+                                "backend.params.board.center away from the robot")
+
+    def _load_robot(self) -> None:
+        """Baxter with the pen, fixed links merged; the arm's joint indices, the tip's offset
+        in the wrist frame, the motors' force limits."""
+        p, cfg, c = self.p, self.cfg, self.client
         text = prepared_urdf(cfg.side, cfg.pen_length, cfg.pen_radius)
         with tempfile.TemporaryDirectory(prefix="ergoframe-baxter-sim-") as tmp:
             path = Path(tmp) / "baxter_pen.urdf"
@@ -206,16 +153,15 @@ class SimWorld:
         self._tip_axis = tuple(float(v) for v in T[:3, 2])
         self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] for j in self.arm]
         self._kp, self._kd = [cfg.position_gain] * 7, [cfg.velocity_gain] * 7
+
+    def _tune_joints_and_tip(self) -> None:
+        p, cfg, c = self.p, self.cfg, self.client
         # The joint damping of the URDF is the real arm's; the motors are a servo loop, so
         # PyBullet's default extra damping is off.
         for j in self.arm:
             p.changeDynamics(self.robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         p.changeDynamics(self.robot, self.pen_link, contactStiffness=cfg.tip_stiffness,
                          contactDamping=cfg.tip_damping, lateralFriction=0.2, physicsClientId=c)
-        self._make_board()
-        if p.getClosestPoints(self.robot, self.board, 0.0, linkIndexA=-1, physicsClientId=c):
-            raise PlanningError("the board cuts into Baxter's body (torso, head or the other arm): move "
-                                "backend.params.board.center away from the robot")
 
     def _make_board(self) -> None:
         p, cfg, c = self.p, self.cfg, self.client
