@@ -101,6 +101,14 @@ def test_unknown_transport_lists_the_valid_ones():
         BaxterBackend(transport={"name": "udpp"})
 
 
+def test_the_speed_of_lifts_and_approaches_is_approach_speed():
+    """Renamed from pen_speed (the drawing speed's name, docs/glossary.md); the core rewrites
+    the old key in a profile with a deprecation message, from renamed_params."""
+    assert BaxterBackend.renamed_params == {"pen_speed": "approach_speed"}
+    assert "pen_speed" not in BaxterParams.model_fields
+    assert BaxterBackend(approach_speed=0.04).params.approach_speed == 0.04
+
+
 def test_the_shipped_profile_builds():
     prof = load_profile("baxter")
     be = BaxterBackend(_where="backend.params", **prof.backend.params)
@@ -131,7 +139,7 @@ def test_pen_lift_continues_from_the_drifted_drawing_posture(pipe):
     assert settled.ok and np.abs(settled.q - q_end).max() > pipe.p.max_joint_step  # the case that flipped
 
     lifts = [seg["pen_up"].q,
-             pen_lift_segment(pipe.arm, motion.board, pipe.limits, q_end, pipe.p.pen_lift, pipe.p.pen_speed,
+             pen_lift_segment(pipe.arm, motion.board, pipe.limits, q_end, pipe.p.pen_lift, pipe.p.approach_speed,
                               pipe.dt).q]  # the safe-stop lift uses the same IK
     for Q in lifts:
         np.testing.assert_array_equal(Q[0], q_end)

@@ -32,6 +32,10 @@ SIZE = (_CANVAS["width"], _CANVAS["height"])
 
 def profile_with(tmp: Path, name: str = "sim.yaml", **params) -> Path:
     data = yaml.safe_load(PROFILE.read_text())
+    # robots/*.yaml say pen_speed until the core rewrites renamed keys (renamed_params); the
+    # backend's field is approach_speed. Without the old key this does nothing.
+    if "pen_speed" in data["backend"]["params"]:
+        data["backend"]["params"]["approach_speed"] = data["backend"]["params"].pop("pen_speed")
     data["backend"]["params"].update(params)
     path = tmp / name
     path.write_text(yaml.safe_dump(data))
@@ -173,6 +177,11 @@ def test_bad_simulation_parameters_are_one_line_errors(tmp_path, run_cli):
         BaxterSimBackend(_where="backend.params", transport={"name": "file"})
     with pytest.raises(ProfileError, match="frames"):
         BaxterSimBackend(_where="backend.params", frames=-1)
+
+
+def test_the_renamed_pen_speed_is_declared_for_the_core():
+    assert BaxterSimBackend.renamed_params == {"pen_speed": "approach_speed"}
+    assert BaxterSimBackend(approach_speed=0.04).params.approach_speed == 0.04
 
 
 def test_gui_without_a_display_is_a_usage_error(monkeypatch):

@@ -178,7 +178,12 @@ def test_stop_request_from_another_thread(pipe, streamed):
 def _profile(tmp_path, transport):
     prof = yaml.safe_load(Path(__file__).resolve().parents[1].joinpath("robots/baxter.yaml").read_text())
     prof["name"] = "baxter_test"
-    prof["backend"]["params"]["transport"] = transport
+    params = prof["backend"]["params"]
+    # robots/*.yaml say pen_speed until the core rewrites renamed keys (renamed_params); the
+    # backend's field is approach_speed. Without the old key this does nothing.
+    if "pen_speed" in params:
+        params["approach_speed"] = params.pop("pen_speed")
+    params["transport"] = transport
     path = tmp_path / "baxter_test.yaml"
     path.write_text(yaml.safe_dump(prof))
     return path

@@ -5,7 +5,7 @@ the wire through its transport and writes what the run leaves: joints.csv and th
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -26,6 +26,7 @@ class BaxterBackend(Backend):
 
     name = "baxter"
     Params = BaxterParams
+    renamed_params: ClassVar[dict[str, str]] = {"pen_speed": "approach_speed"}  # old → new
 
     def __init__(self, _where: str = "", **params: Any):
         super().__init__(_where, **params)

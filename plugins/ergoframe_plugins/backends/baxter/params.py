@@ -47,7 +47,10 @@ class BaxterParams(BaseModel):
     board: BoardParams = Field(default_factory=BoardParams)
     pen_length: float = Field(0.12, gt=0, le=0.5, description="pen tip past <arm>_gripper along its z, m")
     pen_lift: float = Field(0.03, gt=0, le=0.3, description="pen-up height above the board, m")
-    pen_speed: float = Field(0.05, gt=0, le=0.5, description="speed of pen-down and lift moves, m/s")
+    # Not `pen_speed`: that is the drawing speed (docs/glossary.md); this is the pen's straight
+    # moves to and off the board.
+    approach_speed: float = Field(0.05, gt=0, le=0.5, description="speed of the pen's approaches (pen-down) "
+                                  "and lifts, normal to the board, m/s")
     position_limits: Optional[list[tuple[float, float]]] = Field(
         None, description="7 × [lower, upper] rad, narrowing the URDF's (s0 … w2)")
     max_velocity: Optional[list[float]] = Field(None, description="7 rad/s, narrowing the URDF's")

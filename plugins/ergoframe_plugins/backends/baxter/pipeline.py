@@ -53,7 +53,7 @@ class BaxterPipeline:
         smooth = smooth_path(xy, h, self.p.smoothing)
         board = self.board(size)
         motion = plan_motion(self.arm, board, self.limits, t, smooth, start=np.array(self.p.start_posture),
-                             dt=self.dt, pen_lift=self.p.pen_lift, pen_speed=self.p.pen_speed,
+                             dt=self.dt, pen_lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
                              max_joint_step=self.p.max_joint_step)
         motion.info["smoothing_max_mm"] = float(np.linalg.norm(smooth - xy, axis=1).max() * 1e3)
         return motion
@@ -64,7 +64,8 @@ class BaxterPipeline:
         streamer = Streamer(self.limits, self.dt, self.p.lookahead)
 
         def lift(q):
-            return pen_lift_segment(self.arm, motion.board, self.limits, q, self.p.pen_lift, self.p.pen_speed, self.dt)
+            return pen_lift_segment(self.arm, motion.board, self.limits, q, self.p.pen_lift, self.p.approach_speed,
+                                    self.dt)
 
         return streamer.run(motion.stacked(), send=send, stop=stop, lift=lift, realtime=realtime)
 

@@ -114,7 +114,7 @@ def _check_jumps(Q: np.ndarray, xy: np.ndarray | None, t: np.ndarray | None, nam
 
 
 def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: np.ndarray, *,
-                start: np.ndarray, dt: float, pen_lift: float, pen_speed: float,
+                start: np.ndarray, dt: float, pen_lift: float, approach_speed: float,
                 max_joint_step: float) -> Motion:
     """Solve and time the whole motion for the pen path ``xy`` (canvas, at times ``t``).
 
@@ -138,10 +138,10 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
 
     # The pen-down move is solved upward from the drawing's first posture and reversed, so
     # segments meet exactly.
-    Q_down, h_down = _line(arm, board, xy[0], 0.0, pen_lift, Q_draw[0], pen_speed, h, "approach")
+    Q_down, h_down = _line(arm, board, xy[0], 0.0, pen_lift, Q_draw[0], approach_speed, h, "approach")
     Q_down[0] = Q_draw[0]
     Q_down = Q_down[::-1].copy()
-    Q_up, h_up = _line(arm, board, xy[-1], 0.0, pen_lift, Q_draw[-1], pen_speed, h, "pen lift")
+    Q_up, h_up = _line(arm, board, xy[-1], 0.0, pen_lift, Q_draw[-1], approach_speed, h, "pen lift")
     Q_up[0] = Q_draw[-1]
     for Q, what in ((Q_down, "pen-down move"), (Q_up, "pen lift")):
         _check_jumps(Q, None, None, names, max_joint_step, what)

@@ -11,6 +11,7 @@ it touches the board (ink.py).
 from __future__ import annotations
 
 import time
+from typing import ClassVar
 
 import numpy as np
 
@@ -31,6 +32,7 @@ class BaxterSimBackend(Backend):
 
     name = "baxter_sim"
     Params = BaxterSimParams
+    renamed_params: ClassVar[dict[str, str]] = {"pen_speed": "approach_speed"}  # old → new
 
     def pipeline(self) -> BaxterPipeline:
         return BaxterPipeline(self.params)
