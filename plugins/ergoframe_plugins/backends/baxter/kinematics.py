@@ -1,9 +1,9 @@
 """Baxter arm kinematics with Pinocchio: the chosen arm's seven joints and a pen-tip frame.
 
 The model is example-robot-data's ``baxter.urdf`` (loaded by path; v6 ships no Python loader)
-reduced to one arm. IK follows DESIGN.md §5: damped least squares on a 5-D task (pen tip on
-the point, pen axis along a given direction, roll about the pen left free) with a null-space
-pull toward a mid-range posture, warm-started along the path.
+reduced to one arm. IK: damped least squares on a 5-D task (pen tip on the point, pen axis
+along a given direction, roll about the pen left free) with a null-space pull toward a
+mid-range posture, warm-started along the path (docs/design.md, Baxter: the 5-D pen task).
 """
 from __future__ import annotations
 
