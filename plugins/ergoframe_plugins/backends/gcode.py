@@ -167,9 +167,22 @@ class GcodeBackend(Backend):
     def execute(self, plan, job, run_dir) -> Execution:
         p: Params = self.params
         size = job.size
+        A, to_paper = machine_transform(p, size)
+        polys, before = self._toolpath(plan, size, A)
+        stats = self._estimate(polys)
+        lines = self._program(polys, job, stats)
+        stats["lines"] = len(lines)
+        run_dir.write_bytes("drawing.gcode", ("\n".join(lines) + "\n").encode("ascii"))
+        run_dir.write_bytes("drawing.svg", self._svg(polys, A, to_paper, job))
+        summary = self._summary(polys, stats, before, A, to_paper, size)
+        return Execution(t=plan.t, xy=plan.pen, pen_down=plan.pen_down, summary=summary)
+
+    def _toolpath(self, plan, size, A: np.ndarray) -> tuple[list[np.ndarray], int]:
+        """The strokes in machine units, simplified and rounded as the machine gets them; and
+        how many points they had before simplification."""
+        p: Params = self.params
         pen = np.asarray(plan.pen, dtype=float)
         pen = self._inside(pen, size, plan.t)
-        A, to_paper = machine_transform(p, size)
         pts = _apply(A, pen)
         runs = strokes(plan.pen_down, len(pts))
         polys = self._join([pts[a:b] for a, b in runs])
@@ -177,9 +190,10 @@ class GcodeBackend(Backend):
         polys = [q[simplify(q, p.max_deviation)] for q in polys]
         # What the machine gets is what is estimated and drawn in the SVG: rounded vertices.
         polys = [self._dedupe(np.round(q, p.decimals)) for q in polys]
-        after = sum(len(q) for q in polys)
+        return polys, int(before)
 
-        text, stats = self._gcode(polys, job)
+    def _svg(self, polys: list[np.ndarray], A: np.ndarray, to_paper: np.ndarray, job) -> bytes:
+        p: Params = self.params
         unit_mm = MM_PER_UNIT[p.units]
         machine_to_paper = to_paper @ np.linalg.inv(A)
         W, H = p.paper
@@ -188,21 +202,23 @@ class GcodeBackend(Backend):
             uv = _apply(machine_to_paper, q) * unit_mm
             svg_paths.append(np.column_stack([uv[:, 0], H * unit_mm - uv[:, 1]]))
         title = f"ergoframe {__version__}: {job.target.source} on {job.profile.name}"
-        svg = svg_document(svg_paths, (W * unit_mm, H * unit_mm), job.pen_width * 1000.0, title,
-                           decimals=max(3, p.decimals))
-        run_dir.write_bytes("drawing.gcode", text.encode("ascii"))
-        run_dir.write_bytes("drawing.svg", svg)
+        return svg_document(svg_paths, (W * unit_mm, H * unit_mm), job.pen_width * 1000.0, title,
+                            decimals=max(3, p.decimals))
 
+    def _summary(self, polys: list[np.ndarray], stats: dict, before: int, A: np.ndarray,
+                 to_paper: np.ndarray, size) -> dict[str, Any]:
+        p: Params = self.params
+        unit_mm = MM_PER_UNIT[p.units]
         scale_mm = to_paper[0, 0] * unit_mm / 1000.0  # paper mm per canvas mm
-        summary: dict[str, Any] = {
+        return {
             "plot_seconds": stats["plot_seconds"],
             "path_mm": stats["path"] * unit_mm,
             "travel_mm": stats["travel"] * unit_mm,
             "strokes": len(polys),
             "pen_lifts": max(0, len(polys) - 1),
             "gcode_lines": stats["lines"],
-            "points_before": int(before),
-            "points_after": int(after),
+            "points_before": before,
+            "points_after": int(sum(len(q) for q in polys)),
             "canvas_to_machine": np.round(A, 9).tolist(),  # 999.9999999999999 → 1000
             "machine_units": p.units,
             "gcode": {
@@ -219,7 +235,6 @@ class GcodeBackend(Backend):
                 "estimate": "look-ahead trapezoids with GRBL junction deviation; starts at X0 Y0",
             },
         }
-        return Execution(t=plan.t, xy=plan.pen, pen_down=plan.pen_down, summary=summary)
 
     # -- steps ----------------------------------------------------------------------------
     @staticmethod
@@ -253,7 +268,9 @@ class GcodeBackend(Backend):
         keep = np.concatenate([[True], np.any(np.diff(q, axis=0) != 0, axis=1)])
         return q[keep]
 
-    def _gcode(self, polys: list[np.ndarray], job) -> tuple[str, dict]:
+    def _estimate(self, polys: list[np.ndarray]) -> dict[str, float]:
+        """Seconds of drawing, travel and pen moves (and lengths, machine units) for the strokes,
+        from the machine origin."""
         p = self.params
         dwell_s = 1.0 if p.dwell_unit == "s" else 1e-3
         draw_v, travel_v = p.draw_feed / 60.0, p.travel_feed / 60.0
@@ -270,7 +287,13 @@ class GcodeBackend(Backend):
         pen_s = (len(polys) * (p.pen_down_dwell * dwell_s + p.pen_move_seconds)
                  + (len(polys) + 1) * (p.pen_up_dwell * dwell_s + p.pen_move_seconds))
         total = draw_s + travel_s + pen_s
+        return dict(plot_seconds=total, draw_seconds=draw_s, travel_seconds=travel_s, pen_seconds=pen_s,
+                    path=path, travel=travel)
 
+    def _program(self, polys: list[np.ndarray], job, stats: dict[str, float]) -> list[str]:
+        """The G-code lines; the estimate (``stats``) goes into the header comment."""
+        p = self.params
+        path, total = stats["path"], stats["plot_seconds"]
         w = _Writer(p)
         n = w.num
         w.comment(f"ergoframe {__version__}, {p.dialect} dialect, {p.units}")
@@ -295,6 +318,4 @@ class GcodeBackend(Backend):
         if too_long:
             raise PlanningError(f"gcode: a line is {len(too_long[0])} characters, more than max_line "
                                 f"{p.max_line}: {too_long[0][:40]!r}; lower decimals")
-        stats = dict(plot_seconds=total, draw_seconds=draw_s, travel_seconds=travel_s, pen_seconds=pen_s,
-                     path=path, travel=travel, lines=len(w.lines))
-        return "\n".join(w.lines) + "\n", stats
+        return w.lines
