@@ -169,39 +169,49 @@ class Streamer:
         stop_tick = None
         if stop.is_set():
             stop_tick = len(cols) - 1
-            # Brake from the last command: velocity interface, zero target, the full limits.
-            _set_current(inp, cols)
-            inp.control_interface = rk.ControlInterface.Velocity
-            inp.target_velocity = np.zeros(7)
-            inp.target_acceleration = np.zeros(7)
-            inp.minimum_duration = None
-            ph = PHASES.index("stop")
-            for _ in range(_STOP_TICKS_MAX):
-                res = otg.update(inp, out)
-                cols.add(out.new_position, out.new_velocity, out.new_acceleration)
-                phase.append(ph)
-                s.append(np.nan)
-                deliver(len(cols) - 1, ph)
-                out.pass_to_input(inp)
-                if res == rk.Result.Finished:
-                    break
+            phase += [PHASES.index("stop")] * self._brake(otg, inp, out, cols, deliver)
             if lift is not None:
-                seg = lift(cols.last()[0].copy())
-                n0 = len(cols)
-                never = StopRequest()  # after a stop there is no further fallback than standing still
-                otg = rk.Ruckig(7, self.dt)
-                inp = self._input()
-                inp.current_position = seg.q[0]
-                inp.current_velocity = np.zeros(7)
-                inp.current_acceleration = np.zeros(7)
-                ph = PHASES.index(seg.phase)
-                self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
-                phase += [ph] * (len(cols) - n0)
-                s += [np.nan] * (len(cols) - n0)
+                ph, ticks = self._lift(lift(cols.last()[0].copy()), out, cols, deliver)
+                phase += [ph] * ticks
+            s += [np.nan] * (len(cols) - len(s))  # no reference after the stop
         t = np.arange(len(cols)) * self.dt
         q, qd, qdd, jk = cols.arrays()
         return StreamResult(t=t, q=q, qd=qd, qdd=qdd, jerk=jk, phase=np.asarray(phase, int), s=np.asarray(s, float),
                             stopped=stop.reason, stop_tick=stop_tick, transport_errors=errors)
+
+    def _brake(self, otg, inp, out, cols: "_Columns", deliver) -> int:
+        """From the last command to standstill: velocity interface, zero target, the full
+        limits. Returns the ticks it took."""
+        rk = self.rk
+        _set_current(inp, cols)
+        inp.control_interface = rk.ControlInterface.Velocity
+        inp.target_velocity = np.zeros(7)
+        inp.target_acceleration = np.zeros(7)
+        inp.minimum_duration = None
+        ph = PHASES.index("stop")
+        n0 = len(cols)
+        for _ in range(_STOP_TICKS_MAX):
+            res = otg.update(inp, out)
+            cols.add(out.new_position, out.new_velocity, out.new_acceleration)
+            deliver(len(cols) - 1, ph)
+            out.pass_to_input(inp)
+            if res == rk.Result.Finished:
+                break
+        return len(cols) - n0
+
+    def _lift(self, seg: Segment, out, cols: "_Columns", deliver) -> tuple[int, int]:
+        """The pen lift ``seg`` from the standstill, followed like a reference by a fresh Ruckig;
+        returns its phase index and the ticks it took."""
+        n0 = len(cols)
+        never = StopRequest()  # after a stop there is no further fallback than standing still
+        otg = self.rk.Ruckig(7, self.dt)
+        inp = self._input()
+        inp.current_position = seg.q[0]
+        inp.current_velocity = np.zeros(7)
+        inp.current_acceleration = np.zeros(7)
+        ph = PHASES.index(seg.phase)
+        self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
+        return ph, len(cols) - n0
 
     def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
                stop: StopRequest) -> int:
