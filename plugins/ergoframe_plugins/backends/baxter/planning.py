@@ -160,10 +160,16 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
     ]
     segs[2].pen_down = True
     segs[2].s = segs[2].s + t[0]
+    return Motion(segs, dt, board, limits, _motion_info(segs, t, dt, limits, names))
+
+
+def _motion_info(segs: list[Segment], t: np.ndarray, dt: float, limits: Limits, names) -> dict:
+    """What the timing did to the drawing (time_scale, slowed_fraction), the joints' margins to
+    their limits over the whole motion, each phase's seconds."""
     draw = segs[2]
     all_q = np.concatenate([s.q for s in segs])
     margins = np.minimum(all_q - limits.lower, limits.upper - all_q).min(axis=0)
-    info = {
+    return {
         "time_scale": (len(draw) - 1) * dt / max(t[-1] - t[0], 1e-12),
         "slowest_rate": draw.sigma_min,
         "slowed_fraction": float(np.mean(np.gradient(draw.s, dt)[1:-1] < 0.99)) if len(draw) > 2 else 0.0,
@@ -172,7 +178,6 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
         "min_joint_margin_joint": names[int(np.argmin(margins))],
         "phase_seconds": {s.phase: (len(s) - 1) * dt for s in segs},
     }
-    return Motion(segs, dt, board, limits, info)
 
 
 def pen_lift_segment(arm: ArmModel, board: Board, limits: Limits, q: np.ndarray, lift: float, speed: float,
