@@ -7,28 +7,43 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ergoframe.draw import draw
+from ergoframe.rundir import read_csv
 from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.baxter.planning import PHASES
 
 
 def drawing(n: int):
     """A real 6000-sample CFEC pen path (portrait, canvas 0.4 × 0.3 m), via the core."""
-    import tempfile, yaml
-    from pathlib import Path
-    from ergoframe.rundir import read_csv
-
-    d = Path(tempfile.mkdtemp())
     prof = {"name": "bench", "backend": {"name": "canvas"}, "canvas": {"width": 0.4, "height": 0.3},
             "pen": {"width": 0.003}, "draw": {"duration": n * 0.01, "dt": 0.01, "coefficients": 40},
             "dynamics": {"single_integrator": {"max_speed": 0.2}}}
+    t, xy = canvas_plan(prof)
+    return t[:n], xy[:n]
+
+
+def profile_plan(**kw):
+    """The pen path robots/baxter.yaml plans (60 s portrait), executed on the ideal canvas."""
+    root = Path(__file__).resolve().parents[1]
+    prof = yaml.safe_load((root / "robots/baxter.yaml").read_text())
+    prof["name"], prof["backend"] = "baxter_plan", {"name": "canvas"}
+    return canvas_plan(prof, **kw)
+
+
+def canvas_plan(prof: dict, **kw):
+    """t and the pen path of the profile ``prof`` (a dict) drawn on the ideal canvas."""
+    d = Path(tempfile.mkdtemp())
     (d / "p.yaml").write_text(yaml.safe_dump(prof))
-    res = draw(d / "p.yaml", out=d / "run")
+    res = draw(d / "p.yaml", out=d / "run", **kw)
     tr = read_csv(res.out / "trajectory.csv")
-    return tr["t"][:n], np.c_[tr["x"], tr["y"]][:n]
+    return tr["t"], np.c_[tr["x"], tr["y"]]
 
 
 def main() -> None:
@@ -57,7 +72,7 @@ def main() -> None:
     fast = BaxterPipeline(BaxterParams(control_rate=1000.0))
     motion = fast.solve(t60, xy60, (0.4, 0.3))
     ref = motion.stacked()
-    draw_ticks = int((ref["phase"] == 2).sum())
+    draw_ticks = int((ref["phase"] == PHASES.index("draw")).sum())
     st = []
     for _ in range(a.runs):
         t0 = time.perf_counter()
@@ -87,22 +102,6 @@ def main() -> None:
                   f"tracking rms {e['tracking_rms_mm']:.3f} / max {e['tracking_max_mm']:.3f} mm "
                   f"(smoothing alone {m.info['smoothing_max_mm']:.2f} mm point-wise), pen height max "
                   f"{e['pen_height_max_mm']:.3f} mm, limit usage {use}, solve {solve_s:.2f} s")
-
-
-def profile_plan(**kw):
-    """The pen path robots/baxter.yaml plans (60 s portrait), executed on the ideal canvas."""
-    import tempfile, yaml
-    from pathlib import Path
-    from ergoframe.rundir import read_csv
-
-    root = Path(__file__).resolve().parents[1]
-    prof = yaml.safe_load((root / "robots/baxter.yaml").read_text())
-    prof["name"], prof["backend"] = "baxter_plan", {"name": "canvas"}
-    d = Path(tempfile.mkdtemp())
-    (d / "p.yaml").write_text(yaml.safe_dump(prof))
-    res = draw(d / "p.yaml", out=d / "run", **kw)
-    tr = read_csv(res.out / "trajectory.csv")
-    return tr["t"], np.c_[tr["x"], tr["y"]]
 
 
 if __name__ == "__main__":
