@@ -31,7 +31,6 @@ class SimWarning(UserWarning):
     """Something in the simulated drawing deserves a look (also listed in summary.json)."""
 
 
-
 class Simulation:
     """The per-run state: what each streamed command does in the world, and what it left."""
 
