@@ -1,14 +1,18 @@
 """Baxter kinematics, reachability and profile validation, on the real URDF with Pinocchio."""
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
-from ergoframe.errors import PlanningError, ProfileError, UnknownPluginError
+from ergoframe.errors import ErgoframeError, PlanningError, ProfileError, UnknownPluginError
 from ergoframe.profile import load_profile
 from ergoframe_plugins.backends.baxter import BaxterBackend, BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.kinematics import ArmModel, urdf_limits
-from ergoframe_plugins.backends.baxter.motion import pen_lift_segment
+from ergoframe_plugins.backends.baxter.planning import pen_lift_segment
+from ergoframe_plugins.backends.baxter.stream import Streamer
+from ergoframe_plugins.backends.baxter.timing import TimeLaw
 
 SIZE = (0.4, 0.3)
 
@@ -97,6 +101,14 @@ def test_unknown_transport_lists_the_valid_ones():
         BaxterBackend(transport={"name": "udpp"})
 
 
+def test_the_speed_of_lifts_and_approaches_is_approach_speed():
+    """Renamed from pen_speed (the drawing speed's name, docs/glossary.md); the core rewrites
+    the old key in a profile with a deprecation message, from renamed_params."""
+    assert BaxterBackend.renamed_params == {"pen_speed": "approach_speed"}
+    assert "pen_speed" not in BaxterParams.model_fields
+    assert BaxterBackend(approach_speed=0.04).params.approach_speed == 0.04
+
+
 def test_the_shipped_profile_builds():
     prof = load_profile("baxter")
     be = BaxterBackend(_where="backend.params", **prof.backend.params)
@@ -127,7 +139,7 @@ def test_pen_lift_continues_from_the_drifted_drawing_posture(pipe):
     assert settled.ok and np.abs(settled.q - q_end).max() > pipe.p.max_joint_step  # the case that flipped
 
     lifts = [seg["pen_up"].q,
-             pen_lift_segment(pipe.arm, motion.board, pipe.limits, q_end, pipe.p.pen_lift, pipe.p.pen_speed,
+             pen_lift_segment(pipe.arm, motion.board, pipe.limits, q_end, pipe.p.pen_lift, pipe.p.approach_speed,
                               pipe.dt).q]  # the safe-stop lift uses the same IK
     for Q in lifts:
         np.testing.assert_array_equal(Q[0], q_end)
@@ -149,3 +161,14 @@ def test_a_warm_solve_that_stalls_is_finished_without_flipping(pipe):
     motion = pipe.solve(t, xy, SIZE)
     Q = motion.segments[2].q
     assert motion.segments[2].phase == "draw" and pipe.arm.margins(Q).min() > 0.05
+
+
+@pytest.mark.parametrize("module, call, match", [
+    ("ruckig", lambda: Streamer(BaxterPipeline(BaxterParams()).limits, 0.01, 0.02), r"needs Ruckig \(pip install ruckig\)"),
+    ("toppra", lambda: TimeLaw(np.zeros((3, 7)), 0.1, None), r"needs toppra \(pip install toppra\)"),
+    ("pinocchio", lambda: ArmModel("right"), r"needs Pinocchio \(pip install pin\)"),
+])
+def test_a_missing_dependency_says_what_to_install(monkeypatch, module, call, match):
+    monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails
+    with pytest.raises(ErgoframeError, match=r"the baxter backend " + match):
+        call()

@@ -1,9 +1,9 @@
 """Baxter arm kinematics with Pinocchio: the chosen arm's seven joints and a pen-tip frame.
 
 The model is example-robot-data's ``baxter.urdf`` (loaded by path; v6 ships no Python loader)
-reduced to one arm. IK follows DESIGN.md §5: damped least squares on a 5-D task (pen tip on
-the point, pen axis along a given direction, roll about the pen left free) with a null-space
-pull toward a mid-range posture, warm-started along the path.
+reduced to one arm. IK: damped least squares on a 5-D task (pen tip on the point, pen axis
+along a given direction, roll about the pen left free) with a null-space pull toward a
+mid-range posture, warm-started along the path (docs/design.md, Baxter: the 5-D pen task).
 """
 from __future__ import annotations
 
@@ -18,6 +18,8 @@ import numpy as np
 import numba
 
 from ergoframe.errors import PlanningError, PluginError
+
+from .dependencies import require
 
 __all__ = ["JOINTS", "ArmModel", "urdf_path", "urdf_limits", "IKFailure"]
 
@@ -134,11 +136,8 @@ def _spd_solve(A, b):
 
 
 def _pin():
-    try:
-        import pinocchio
-    except ImportError as exc:  # the plugin is listed as broken, with this reason
-        raise PluginError(f"the baxter backend needs Pinocchio (pip install pin): {exc}") from None
-    return pinocchio
+    # PluginError: at plugin load the plugin is listed as broken, with this reason.
+    return require("pinocchio", "Pinocchio", "pin", PluginError)
 
 
 def urdf_path() -> tuple[Path, Path]:

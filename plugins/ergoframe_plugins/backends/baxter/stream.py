@@ -21,9 +21,11 @@ import numpy as np
 
 from ergoframe.errors import ErgoframeError
 
-from .motion import PHASES, Limits, Segment
+from .dependencies import require
+from .planning import PHASES
+from .timing import Limits, Segment
 
-__all__ = ["StreamResult", "Streamer", "StopRequest", "stop_on_signals"]
+__all__ = ["StreamResult", "Streamer", "StopRequest", "StreamStopped", "stop_on_signals"]
 
 _STOP_TICKS_MAX = 100_000  # a braking that takes longer than this is a bug, not a stop
 
@@ -42,6 +44,17 @@ class StopRequest:
 
     def is_set(self) -> bool:
         return self._event.is_set()
+
+
+class StreamStopped(ErgoframeError):
+    """The stream was stopped safely (signal or transport failure); no run is written."""
+
+    def __init__(self, msg: str, reason: str, result: StreamResult | None = None):
+        super().__init__(msg)
+        self.reason, self.result = reason, result
+        # Shell convention for a process ended by a signal: 128 + its number.
+        sig = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(reason)
+        self.exit_code = 128 + int(sig) if sig is not None else 1
 
 
 @contextmanager
@@ -88,14 +101,6 @@ class StreamResult:
         return self.phase == PHASES.index(name)
 
 
-def _ruckig():
-    try:
-        import ruckig
-    except ImportError as exc:
-        raise ErgoframeError(f"the baxter backend needs Ruckig (pip install ruckig): {exc}") from None
-    return ruckig
-
-
 class Streamer:
     """Streams references through Ruckig at period ``dt``; ``lookahead`` in seconds.
 
@@ -106,7 +111,7 @@ class Streamer:
     """
 
     def __init__(self, limits: Limits, dt: float, lookahead: float, replan: float = 0.005):
-        self.rk = _ruckig()
+        self.rk = require("ruckig", "Ruckig", "ruckig", ErgoframeError)
         self.limits = limits
         self.dt = float(dt)
         self.L = max(1, int(round(lookahead / dt)))
@@ -164,39 +169,49 @@ class Streamer:
         stop_tick = None
         if stop.is_set():
             stop_tick = len(cols) - 1
-            # Brake from the last command: velocity interface, zero target, the full limits.
-            _set_current(inp, cols)
-            inp.control_interface = rk.ControlInterface.Velocity
-            inp.target_velocity = np.zeros(7)
-            inp.target_acceleration = np.zeros(7)
-            inp.minimum_duration = None
-            ph = PHASES.index("stop")
-            for _ in range(_STOP_TICKS_MAX):
-                res = otg.update(inp, out)
-                cols.add(out.new_position, out.new_velocity, out.new_acceleration)
-                phase.append(ph)
-                s.append(np.nan)
-                deliver(len(cols) - 1, ph)
-                out.pass_to_input(inp)
-                if res == rk.Result.Finished:
-                    break
+            phase += [PHASES.index("stop")] * self._brake(otg, inp, out, cols, deliver)
             if lift is not None:
-                seg = lift(cols.last()[0].copy())
-                n0 = len(cols)
-                never = StopRequest()  # after a stop there is no further fallback than standing still
-                otg = rk.Ruckig(7, self.dt)
-                inp = self._input()
-                inp.current_position = seg.q[0]
-                inp.current_velocity = np.zeros(7)
-                inp.current_acceleration = np.zeros(7)
-                ph = PHASES.index(seg.phase)
-                self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
-                phase += [ph] * (len(cols) - n0)
-                s += [np.nan] * (len(cols) - n0)
+                ph, ticks = self._lift(lift(cols.last()[0].copy()), out, cols, deliver)
+                phase += [ph] * ticks
+            s += [np.nan] * (len(cols) - len(s))  # no reference after the stop
         t = np.arange(len(cols)) * self.dt
         q, qd, qdd, jk = cols.arrays()
         return StreamResult(t=t, q=q, qd=qd, qdd=qdd, jerk=jk, phase=np.asarray(phase, int), s=np.asarray(s, float),
                             stopped=stop.reason, stop_tick=stop_tick, transport_errors=errors)
+
+    def _brake(self, otg, inp, out, cols: "_Columns", deliver) -> int:
+        """From the last command to standstill: velocity interface, zero target, the full
+        limits. Returns the ticks it took."""
+        rk = self.rk
+        _set_current(inp, cols)
+        inp.control_interface = rk.ControlInterface.Velocity
+        inp.target_velocity = np.zeros(7)
+        inp.target_acceleration = np.zeros(7)
+        inp.minimum_duration = None
+        ph = PHASES.index("stop")
+        n0 = len(cols)
+        for _ in range(_STOP_TICKS_MAX):
+            res = otg.update(inp, out)
+            cols.add(out.new_position, out.new_velocity, out.new_acceleration)
+            deliver(len(cols) - 1, ph)
+            out.pass_to_input(inp)
+            if res == rk.Result.Finished:
+                break
+        return len(cols) - n0
+
+    def _lift(self, seg: Segment, out, cols: "_Columns", deliver) -> tuple[int, int]:
+        """The pen lift ``seg`` from the standstill, followed like a reference by a fresh Ruckig;
+        returns its phase index and the ticks it took."""
+        n0 = len(cols)
+        never = StopRequest()  # after a stop there is no further fallback than standing still
+        otg = self.rk.Ruckig(7, self.dt)
+        inp = self._input()
+        inp.current_position = seg.q[0]
+        inp.current_velocity = np.zeros(7)
+        inp.current_acceleration = np.zeros(7)
+        ph = PHASES.index(seg.phase)
+        self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
+        return ph, len(cols) - n0
 
     def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
                stop: StopRequest) -> int:
