@@ -44,3 +44,16 @@ def test_core_modules_speak_no_flags():
         code = re.sub(r'"""[\s\S]*?"""', "", text)  # docstrings may mention the CLI
         found = re.findall(r"""["'][^"'\n]*--[a-z][a-z-]*""", code)
         assert not found, f"{path.name} names flags: {found}"
+
+
+def test_the_top_level_api_exports_what_authors_and_users_need():
+    import subprocess
+    import sys
+
+    code = ("import ergoframe, ergoframe.draw, ergoframe.interfaces as i, ergoframe.run as r;"
+            "assert callable(ergoframe.draw) and ergoframe.draw is ergoframe.draw.__globals__['draw'];"
+            "assert ergoframe.Controller is i.Controller and ergoframe.Transport is i.Transport;"
+            "assert ergoframe.Run is r.Run and ergoframe.load_profile.__module__ == 'ergoframe.profile';"
+            "missing = [n for n in ergoframe.__all__ if not hasattr(ergoframe, n)]; assert not missing, missing")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
