@@ -8,7 +8,6 @@ it (``ergoframe.score``). Library functions only; the command line lives in ``cl
 """
 from __future__ import annotations
 
-import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from . import registry
 from .errors import UsageError
 from .score import Score, read_run, score
 
-__all__ = ["compare", "Comparison", "figure", "draw_with_target", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
+__all__ = ["compare", "Comparison", "figure", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
 
 DEFAULT_PLANNERS = ("cfec", "eisac", "pto", "classic", "salient")
 TABLE_COLUMNS = ("planner", "metric", "metric_ratio", "ssim_64", "tone_correlation_64", "structure_256",
@@ -34,38 +33,6 @@ class Comparison:
     rows: list[dict[str, Any]]
     scores: dict[str, Score] = field(default_factory=dict)
     metric_curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-
-
-@contextlib.contextmanager
-def _problem_carries_target():
-    """Stage-1 stand-in until ``draw`` passes ``Problem.target`` itself: wrap draw._draw so
-    the Problem it builds gets the target's density. A no-op once draw sets the field."""
-    from . import draw as d
-
-    orig_draw, orig_problem = d._draw, d.Problem
-    box: dict[str, Any] = {}
-
-    def _draw(profile, s, source, target, out, progress):
-        box["target"] = target.density
-        return orig_draw(profile, s, source, target, out, progress)
-
-    def Problem(*args, **kw):
-        kw.setdefault("target", box.get("target"))
-        return orig_problem(*args, **kw)
-
-    d._draw, d.Problem = _draw, Problem
-    try:
-        yield
-    finally:
-        d._draw, d.Problem = orig_draw, orig_problem
-
-
-def draw_with_target(robot="canvas", **kw):
-    """``ergoframe.draw.draw`` with ``Problem.target`` set (see _problem_carries_target)."""
-    from .draw import draw
-
-    with _problem_carries_target():
-        return draw(robot, **kw)
 
 
 def _dynamics_for(planner: str, profile) -> str | None:
@@ -87,6 +54,7 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
             ) -> Comparison:
     """Run each planner on ``image`` with ``robot``'s profile into ``out/<planner>/`` and score
     each drawing against the image. Writes ``out/compare.json`` (the rows) and returns them."""
+    from .draw import draw
     from .profile import load_profile
 
     planners = list(planners)
@@ -105,8 +73,8 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
             result.rows.append({"planner": name, "skipped": "cannot drive this robot's dynamics"})
             continue
         cb = (lambda f, name=name: progress(name, f)) if progress else None
-        run = draw_with_target(robot, image=image, controller=name, dynamics=dyn, duration=duration,
-                               coefficients=K, seed=seed, out=out / name, progress=cb)
+        run = draw(robot, image=image, controller=name, dynamics=dyn, duration=duration,
+                   coefficients=K, seed=seed, out=out / name, progress=cb)
         drawing = read_run(run.out)
         sc = score(drawing, image, coefficients=K, contrast=profile.draw.contrast, robot_seconds=robot_seconds)
         info = run.summary.get("plan_info", {})

@@ -119,7 +119,7 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     phik = target.phi_k(basis)
     start = np.asarray(profile.draw.start, dtype=float) * np.asarray(profile.size)
     problem = Problem(basis=basis, phik=phik, duration=s.duration, dt=s.dt,
-                      x0=dyn.initial_state(start), seed=s.seed)
+                      x0=dyn.initial_state(start), seed=s.seed, target=target.density)
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,
               dynamics=dyn, seed=s.seed)
 

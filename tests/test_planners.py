@@ -12,7 +12,7 @@ import pytest
 from ergoframe import registry
 from ergoframe import score as S
 from ergoframe.basis import Basis
-from ergoframe.compare import draw_with_target
+from ergoframe.draw import draw
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Problem
 from ergoframe.target import Target, load_sample
@@ -111,7 +111,7 @@ def test_conformance_checks_pass(name):
 
 
 def test_classic_gcode_has_exactly_the_pen_lifts_it_reports(tmp_path):
-    run = draw_with_target("plotter", sample="portrait", controller="classic", dynamics="single_integrator",
+    run = draw("plotter", sample="portrait", controller="classic", dynamics="single_integrator",
                            duration=60, out=tmp_path / "r")
     info = run.summary["plan_info"]
     downs = ups = 0
