@@ -7,7 +7,8 @@ import sys
 
 from .errors import ErgoframeError
 
-_EPILOG = "Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60\n  ergoframe list"
+_EPILOG = ("Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60\n  ergoframe list\n"
+           "  ergoframe compare portrait --robot plotter\n  ergoframe score drawing.svg --target photo.jpg")
 
 # The library names its Python parameters in errors (ergoframe.errors.param); this is the one
 # place that says which flag sets each, so the user reads "--duration", not "duration".
@@ -16,7 +17,7 @@ FLAGS = {
     "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
     "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
-    "run_dir": "RUN_DIR",
+    "run_dir": "RUN_DIR", "planners": "--planners", "drawing": "DRAWING", "figure": "--figure",
 }
 
 
@@ -100,6 +101,37 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     e.add_argument("--out", metavar="DIR", help="new run directory (default RUN_DIR-ROBOT)")
     e.add_argument("--overwrite", action="store_true", help="replace an earlier run at --out")
     e.add_argument("--quiet", "-q", action="store_true", help="print only the new run directory")
+
+    sc = sub.add_parser("score", help="score any drawing against the image it was drawn from",
+                        description="Score a drawing — an ergoframe run directory, an SVG (e.g. from vpype), a G-code "
+                        "file or a raster image (a scan, a photo of paper, ink.png) — against its source image: ε "
+                        "at K, SSIM of tones at 64 px, structure at 256 px, ink measures and the time to draw it "
+                        "on --robot. What each number captures: docs/compare.md.")
+    sc.add_argument("drawing", metavar="DRAWING", help="run directory, .svg, G-code (.gcode, .nc, …) or image")
+    sc.add_argument("--target", required=True, metavar="IMAGE", help="the original image the drawing was made from")
+    sc.add_argument("--robot", help="robot profile: places SVG/G-code on a plotter's canvas, sizes a raster, "
+                    "and gives the time to draw it there")
+    sc.add_argument("--coefficients", "-K", type=_int("--coefficients"), default=50,
+                    help="Fourier coefficients per axis for ε (default 50)")
+    sc.add_argument("--figure", metavar="FILE.png", help="write the original, both reconstructions and the drawing "
+                    "side by side")
+    sc.add_argument("--json", action="store_true", help="print only the scorecard as one JSON line")
+
+    cp = sub.add_parser("compare", help="draw one image with several planners at one budget and score each",
+                        description="Run each planner on the same image with the same robot and drawing time, "
+                        "then write OUT/compare.png (drawings side by side, their reconstructions, ε(t)), "
+                        "OUT/compare.md and OUT/compare.json (scorecard rows, plan seconds, strokes, pen lifts, "
+                        "time on the robot) and one run directory per planner.")
+    cp.add_argument("image", metavar="IMAGE", help="image file, or a sample or gallery name (e.g. portrait, camera)")
+    cp.add_argument("--robot", default="canvas", help="robot profile: a name or a .yaml path")
+    cp.add_argument("--planners", default="cfec,eisac,pto,classic,salient",
+                    help="comma-separated controllers (default cfec,eisac,pto,classic,salient)")
+    cp.add_argument("--duration", type=_positive_float("--duration"), help="seconds of drawing each (profile default)")
+    cp.add_argument("--coefficients", "-K", type=_int("--coefficients"), help="Fourier coefficients per axis")
+    cp.add_argument("--seed", type=_int("--seed"), help="random seed")
+    cp.add_argument("--out", metavar="DIR", help="output directory (default ergoframe-compare/<image>-<robot>)")
+    cp.add_argument("--overwrite", action="store_true", help="replace an earlier comparison at --out")
+    cp.add_argument("--quiet", "-q", action="store_true", help="print only the output directory")
 
     c = sub.add_parser("check", help="run the conformance suite on a plugin",
                        description="Run the conformance checks on one plugin, e.g. 'ergoframe check "
@@ -250,6 +282,61 @@ def cmd_export(a) -> int:
     return 0
 
 
+def cmd_score(a) -> int:
+    from .score import score_file
+
+    sc = score_file(a.drawing, a.target, robot=a.robot, coefficients=a.coefficients)
+    if a.figure:
+        sc.figure(a.figure, f"{a.drawing} against {a.target}")
+    if a.json:
+        print(sc.json_line())
+        return 0
+    c = sc.card
+    where = f" on {a.robot}" if a.robot else ""
+    print(f"{a.drawing} against {a.target} (K = {c['coefficients']}):")
+    print(f"  ε {c['metric']:.4g} ({c['metric_ratio']:.3g} × uniform ink), SSIM at 64 px {c['ssim_64']:.3f}, "
+          f"tone correlation {c['tone_correlation_64']:.3f}, structure at 256 px {c['structure_256']:.3f}")
+    if c["pen_down_length_m"] is not None:
+        up = "?" if c["pen_up_length_m"] is None else f"{c['pen_up_length_m']:.2f}"
+        print(f"  pen down {c['pen_down_length_m']:.2f} m, pen up {up} m, {c['strokes']} strokes, "
+              f"{c['pen_lifts']} pen lifts, ink coverage {c['ink_coverage']:.3f}")
+    secs = "unknown" if c["robot_seconds"] is None else f"{c['robot_seconds']:.1f} s"
+    print(f"  ink on {100 * c['ink_fraction']:.1f}% of the page; time to draw{where}: {secs}")
+    if a.figure:
+        print(f"figure written to {a.figure}")
+    return 0
+
+
+def cmd_compare(a) -> int:
+    import time
+    from pathlib import Path
+
+    from .compare import compare, figure, resolve_image, table_markdown
+    from .profile import load_profile
+
+    planners = [p.strip() for p in a.planners.split(",") if p.strip()]
+    out = a.out
+    if out is None:
+        out = Path("ergoframe-compare") / f"{resolve_image(a.image).stem}-{load_profile(a.robot).name}"
+    t0, started = time.perf_counter(), set()
+
+    def progress(name: str, frac: float) -> None:
+        if not a.quiet and name not in started:
+            started.add(name)
+            print(f"  {name} …", flush=True)
+
+    res = compare(a.image, a.robot, planners, out=out, duration=a.duration, coefficients=a.coefficients,
+                  seed=a.seed, overwrite=a.overwrite, progress=progress)
+    figure(res, res.out / "compare.png", f"{resolve_image(a.image).name} on {a.robot}")
+    if a.quiet:
+        print(res.out)
+        return 0
+    print(table_markdown(res.rows), end="")
+    print(f"figure, table and runs written to {res.out} (compare.png, compare.md, compare.json) "
+          f"in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def cmd_check(a) -> int:
     from . import registry
     from .conformance import KINDS, run_checks
@@ -283,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         a = ap.parse_args(["draw", *argv])
     try:
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
-                "reproduce": cmd_reproduce}[a.command](a)
+                "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare}[a.command](a)
     except ErgoframeError as exc:
         print(f"ergoframe: error: {exc.render(FLAGS)}", file=sys.stderr)
         return exc.exit_code

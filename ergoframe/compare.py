@@ -16,10 +16,11 @@ from typing import Any, Callable
 import numpy as np
 
 from . import registry
-from .errors import UsageError
+from .errors import InputError, OutputError, UsageError, param
+from .run import RunDir
 from .score import Score, read_run, score
 
-__all__ = ["compare", "Comparison", "figure", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
+__all__ = ["compare", "Comparison", "figure", "resolve_image", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
 
 DEFAULT_PLANNERS = ("cfec", "eisac", "pto", "classic", "salient")
 TABLE_COLUMNS = ("planner", "metric", "metric_ratio", "ssim_64", "tone_correlation_64", "structure_256",
@@ -48,23 +49,72 @@ def _dynamics_for(planner: str, profile) -> str | None:
     return None
 
 
+def resolve_image(image) -> Path:
+    """An image file, or the name of a built-in sample (portrait, landscape, letter) or of a
+    gallery image (``ergoframe.gallery``): the file to draw."""
+    from importlib import resources
+
+    from . import gallery
+    from .target import sample_names
+
+    p = Path(image)
+    if p.is_file():
+        return p
+    name = str(image)
+    if name in sample_names():
+        return Path(str(resources.files("ergoframe.samples") / f"{name}.png"))
+    if name in gallery.names():
+        return gallery.path(name)
+    raise InputError(f"{p}: no such image file (nor a sample: {', '.join(sample_names())}; "
+                     f"nor a gallery image: {', '.join(gallery.names())})")
+
+
+OUTPUTS = ("compare.json", "compare.md", "compare.png")
+
+
+def _check_out(out: Path, planners, overwrite: bool) -> None:
+    """``out`` may be new, empty, or an earlier comparison (replaced with ``overwrite``);
+    never a directory holding anything else."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise OutputError(f"{param('out')} {out}: exists and is not a directory")
+    names = {q.name for q in out.iterdir()}
+    if not names:
+        return
+    if "compare.json" not in names:
+        raise OutputError(f"{param('out')} {out}: is a non-empty directory that is not an earlier comparison; "
+                          "choose a new path")
+    if not overwrite:
+        raise OutputError(f"{param('out')} {out}: holds an earlier comparison; choose a new path, or set "
+                          f"{param('overwrite')} to replace it")
+    for name in planners:  # each run directory is checked (and replaced) by draw itself
+        RunDir.check(out / name, overwrite)
+
+
 def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, out: str | Path,
             duration: float | None = None, coefficients: int | None = None, seed: int | None = None,
-            robot_seconds: Callable | None = None, progress: Callable[[str, float], None] | None = None
-            ) -> Comparison:
-    """Run each planner on ``image`` with ``robot``'s profile into ``out/<planner>/`` and score
-    each drawing against the image. Writes ``out/compare.json`` (the rows) and returns them."""
+            overwrite: bool = False, robot_seconds: Callable | None = None,
+            progress: Callable[[str, float], None] | None = None) -> Comparison:
+    """Run each planner on ``image`` (a file, or a sample or gallery name: :func:`resolve_image`)
+    with ``robot``'s profile into ``out/<planner>/`` and score each drawing against the image.
+    Writes ``out/compare.json`` (the rows) and ``out/compare.md`` (the table) and returns them;
+    :func:`figure` draws the figure. An earlier comparison at ``out`` is replaced only with
+    ``overwrite``."""
     from .draw import draw
     from .profile import load_profile
 
     planners = list(planners)
+    if not planners:
+        raise UsageError(f"{param('planners')}: name at least one planner")
     unknown = [p for p in planners if p not in registry.names("controller")]
     if unknown:
-        raise UsageError(f"--planners: unknown planner(s) {', '.join(unknown)}; installed: "
+        raise UsageError(f"{param('planners')}: unknown planner(s) {', '.join(unknown)}; installed: "
                          f"{', '.join(registry.names('controller'))}")
     profile = load_profile(robot)
+    image = resolve_image(image)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _check_out(out, planners, overwrite)
     K = profile.draw.coefficients if coefficients is None else int(coefficients)
     result = Comparison(out=out, rows=[])
     for name in planners:
@@ -74,7 +124,7 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
             continue
         cb = (lambda f, name=name: progress(name, f)) if progress else None
         run = draw(robot, image=image, controller=name, dynamics=dyn, duration=duration,
-                   coefficients=K, seed=seed, out=out / name, progress=cb)
+                   coefficients=K, seed=seed, out=out / name, overwrite=overwrite, progress=cb)
         drawing = read_run(run.out)
         sc = score(drawing, image, coefficients=K, contrast=profile.draw.contrast, robot_seconds=robot_seconds)
         info = run.summary.get("plan_info", {})
@@ -85,9 +135,12 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
                "run": str(run.out)}
         result.rows.append(row)
         result.scores[name] = sc
-        m = np.loadtxt(run.out / "metric.csv", delimiter=",", skiprows=1, ndmin=2)
-        result.metric_curves[name] = (m[:, 0], m[:, 1])
+        t, eps = run.run.metric()
+        result.metric_curves[name] = (t, eps)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(json.dumps(result.rows, indent=1, default=float) + "\n")
+    title = f"{image.name} on {profile.name}, {duration or profile.draw.duration:g} s each, K = {K}"
+    (out / "compare.md").write_text(f"# {title}\n\n" + table_markdown(result.rows))
     return result
 
 

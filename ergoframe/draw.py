@@ -99,10 +99,11 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 
-    return _draw(profile, s, source, target, backend_params, out, overwrite, progress)
+    return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey)
 
 
-def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress) -> Result:
+def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress,
+          original=None) -> Result:
     dyn = build("dynamics", s.dynamics, profile)
     ctl_cls = registry.load("controller", s.controller)
     why = ctl_cls.unsupported_reason(dyn)
@@ -132,5 +133,5 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{s.controller}"
     with RunDir(out, overwrite=overwrite, unique=unique) as run:
         execution = backend.execute(plan, job, run)
-        summary = write_contract(run, job, plan, execution, s, plan_seconds)
+        summary = write_contract(run, job, plan, execution, s, plan_seconds, original=original)
     return Result(out=run.out, summary=summary.to_json(), record=summary)

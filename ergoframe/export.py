@@ -17,7 +17,7 @@ from .errors import ErgoframeError, InputError, UsageError, param
 from .interfaces import Job, Plan, Problem
 from .profile import build, load_profile
 from .run import Run, RunDir, write_contract
-from .target import Target
+from .target import Target, load_image, load_sample, render_text
 
 __all__ = ["export"]
 
@@ -71,5 +71,20 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
     provenance = {"exported_from": str(run.path), "export_scale": s, "export_offset_m": offset.tolist()}
     with RunDir(out, overwrite=overwrite) as rd:
         execution = backend.execute(plan, job, rd)
-        write_contract(rd, job, plan, execution, settings, summary.plan_seconds, provenance)
+        write_contract(rd, job, plan, execution, settings, summary.plan_seconds, provenance,
+                       original=_original(summary.source, size_run))
     return rd.out
+
+
+def _original(source: str, size) -> np.ndarray | None:
+    """The image the run was drawn from, read again (sample:NAME, text:TEXT on the run's
+    canvas, or an image path), for the scorecard; None when it cannot be (the file moved)."""
+    kind, _, rest = source.partition(":")
+    try:
+        if kind == "sample":
+            return load_sample(rest)
+        if kind == "text":
+            return render_text(rest, aspect=size[0] / size[1])
+        return load_image(source)
+    except ErgoframeError:
+        return None

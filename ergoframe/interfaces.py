@@ -399,7 +399,9 @@ class Execution:
 
     ``t`` and ``xy`` (canvas metres) become trajectory.csv's first columns, ``columns`` the
     extra ones; ``summary`` is merged into summary.json. Extra files go to the run directory
-    the backend was given.
+    the backend was given. ``seconds``: the time the machine takes to draw it, start to finish
+    (pen moves, travel, approach), when the backend knows it (a plotter's estimate, a stream's
+    length); None: the span of ``t``. It is the scorecard's ``robot_seconds``.
     """
 
     t: np.ndarray
@@ -407,6 +409,7 @@ class Execution:
     columns: dict[str, np.ndarray] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     pen_down: np.ndarray | None = None
+    seconds: float | None = None
 
 
 class Backend(Plugin):
@@ -416,6 +419,12 @@ class Backend(Plugin):
     def execute(self, plan: Plan, job: Job, run_dir: Any) -> Execution:
         """Carry out ``plan``; extra files go to ``run_dir`` (an ergoframe.rundir.RunDir)."""
         ...
+
+    def estimate_seconds(self, strokes: list[np.ndarray], size: tuple[float, float]) -> float | None:
+        """The time this machine would take to draw ``strokes`` (pen-down polylines on a canvas
+        of ``size``, metres), pen moves and travel included — the scorecard's time on the robot
+        for a drawing it did not make (``ergoframe score --robot``). None: it cannot say."""
+        return None
 
 
 # -- transports -----------------------------------------------------------------------------

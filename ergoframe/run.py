@@ -37,6 +37,7 @@ from pydantic.json_schema import SkipJsonSchema
 from . import __version__, render
 from .errors import ErgoframeError, InputError, OutputError, PlanningError, UsageError, param
 from .profile import MAX_COEFFICIENTS
+from .score import Drawing, Scorecard, score
 
 __all__ = ["CONTRACT", "SCHEMA_VERSION", "SCHEMA_PATH", "MAX_STEPS", "Settings", "Summary", "CanvasSize",
            "Run", "Trajectory", "RunDir", "write_contract", "summary_schema", "uniform_path", "likeness",
@@ -132,6 +133,9 @@ class Summary(Settings):
     samples: int = _q("rows of trajectory.csv", "1", ge=0)
     dynamics_params: dict[str, Any] = _q("the dynamics model's parameters (units: its Params)", "-")
     plan_info: dict[str, Any] = _q("what the controller reports about its plan", "-")
+    scorecard: Scorecard | SkipJsonSchema[None] = _q(
+        "the drawing scored against the image the user gave: ε at K, tones, structure, ink and time on the "
+        "robot (ergoframe.score; absent: a run written before the scorecard existed)", "-", None)
     files: list[str] | SkipJsonSchema[None] = _q("the files of this run directory as written, summary.json "
                                                  "included (absent: a run written before the list existed)",
                                                  "-", None)
@@ -152,7 +156,7 @@ class Summary(Settings):
         """The JSON object summary.json holds: what a reader looks for first, then the other
         fields, then the backend's keys; export's keys only when set."""
         d = self.model_dump(mode="json")
-        for key in ("exported_from", "export_scale", "export_offset_m", "files"):
+        for key in ("exported_from", "export_scale", "export_offset_m", "files", "scorecard"):
             if d.get(key) is None:
                 d.pop(key, None)
         first = ("schema_version", "robot", "profile", "backend", "controller", "dynamics", "source")
@@ -446,9 +450,11 @@ class RunDir:
 
 
 def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds: float,
-                   provenance: dict[str, Any] | None = None) -> Summary:
+                   provenance: dict[str, Any] | None = None, original: np.ndarray | None = None) -> Summary:
     """Write the contract files of a run whose backend returned ``ex`` (an Execution);
-    ``provenance`` sets export's keys. Returns the summary written."""
+    ``provenance`` sets export's keys; ``original`` is the grey image the user gave (before
+    the contrast step), which the scorecard is judged against (None: the target itself).
+    Returns the summary written."""
     profile, target, basis = job.profile, job.target, job.problem.basis
     size = basis.size
     t, xy = np.asarray(ex.t, float), np.asarray(ex.xy, float)
@@ -507,6 +513,7 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "controller_params": settings.controller_params,
         "dynamics_params": job.dynamics.get_params(),
         "plan_info": plan.info,
+        "scorecard": _scorecard(job, ex, t, xy, drawing, original),
         "files": sorted({*run.files(), "summary.json"}),
         "ergoframe_version": __version__,
         "python": platform.python_version(),
@@ -522,6 +529,21 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         raise OutputError(str(_file_error(Path("summary.json"), Summary, exc))) from None
     run.write_json("summary.json", summary.to_json())
     return summary
+
+
+def _scorecard(job, ex, t: np.ndarray, xy: np.ndarray, ink: np.ndarray, original) -> dict[str, Any]:
+    """The executed path scored (ergoframe.score) against the original image, reusing the ink
+    just rendered and the run's target, at the run's K."""
+    drawing = Drawing.from_path(t, xy, ex.pen_down, job.size, job.pen_width, source="run")
+    seconds = getattr(ex, "seconds", None)
+    seconds = float(t[-1] - t[0]) if seconds is None else float(seconds)
+    if original is None:
+        grey, name = 1.0 - job.target.density, "target.png"
+    else:
+        grey, name = original, job.target.source
+    card = score(drawing, grey, coefficients=job.problem.basis.K, robot_seconds=seconds, image_source=name,
+                 ink=ink, target=job.target).card
+    return {k: card[k] for k in Scorecard.model_fields}
 
 
 # -- the reader ----------------------------------------------------------------------------

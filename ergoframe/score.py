@@ -39,13 +39,14 @@ from typing import Any, Callable
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from . import registry, render
 from .basis import Basis
-from .errors import InputError, UsageError
+from .errors import InputError, UsageError, param
 from .target import Target, load_image
 
-__all__ = ["Drawing", "Score", "score", "scorecard", "json_line", "tone_ssim", "structure_correlation",
+__all__ = ["Drawing", "Score", "Scorecard", "score", "scorecard", "score_file", "seconds_on", "json_line", "tone_ssim", "structure_correlation",
            "fit_to_canvas", "read_drawing", "read_run", "read_svg", "read_gcode", "read_raster",
            "GCODE_SUFFIXES"]
 
@@ -173,10 +174,17 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(a @ b / den) if den > 0 else 0.0
 
 
+SSIM_SIGMA = 1.5
+SSIM_TRUNCATE = 3.5  # Gaussian window radius in σ, as scikit-image's
+
+
 def tone_ssim(drawing_tone: np.ndarray, original_tone: np.ndarray) -> float:
-    """SSIM (Wang et al. 2004; scikit-image's ``structural_similarity``, Gaussian window
-    σ = 1.5, data range 1) of two grey images at the tone scale (64 px wide): the drawing's
-    ink averaged over each pixel against the original image.
+    """SSIM (Wang et al. 2004) of two grey images at the tone scale (64 px wide): the drawing's
+    ink averaged over each pixel against the original image. Gaussian window σ = 1.5 px,
+    data range 1, population covariances, mean over the pixels a whole window covers — the
+    numbers of scikit-image's ``structural_similarity(..., gaussian_weights=True, sigma=1.5,
+    use_sample_covariance=False, data_range=1)`` (tests/test_score.py checks), computed with
+    OpenCV so a run does not pay scikit-image's import (~0.3 s).
 
     Captures: whether light and dark fall where the original has them — mean tone, contrast
     and their local correlation over windows of ~10 % of the width. Does not capture: detail
@@ -184,10 +192,20 @@ def tone_ssim(drawing_tone: np.ndarray, original_tone: np.ndarray) -> float:
     sensitive to the absolute amount of ink: a drawing that renders the right shapes in
     lighter tones than the photograph (any pen drawing of a dark photograph) scores lower for
     that alone, so compare drawings of the same image made with similar amounts of ink."""
-    from skimage.metrics import structural_similarity
+    x = np.asarray(drawing_tone, np.float64)
+    y = np.asarray(original_tone, np.float64)
+    r = int(SSIM_TRUNCATE * SSIM_SIGMA + 0.5)
+    if min(x.shape) < 2 * r + 1:
+        raise UsageError(f"SSIM needs images at least {2 * r + 1} px on each side; got {x.shape}")
 
-    return float(structural_similarity(drawing_tone, original_tone, data_range=1.0, gaussian_weights=True,
-                                       sigma=1.5, use_sample_covariance=False))
+    def blur(a):
+        return cv2.GaussianBlur(a, (2 * r + 1, 2 * r + 1), SSIM_SIGMA, borderType=cv2.BORDER_REFLECT)
+
+    ux, uy = blur(x), blur(y)
+    vx, vy, vxy = blur(x * x) - ux * ux, blur(y * y) - uy * uy, blur(x * y) - ux * uy
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    S = (2 * ux * uy + c1) * (2 * vxy + c2) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
+    return float(S[r:-r, r:-r].mean())
 
 
 def structure_correlation(drawing_grey: np.ndarray, original_grey: np.ndarray,
@@ -208,6 +226,42 @@ def structure_correlation(drawing_grey: np.ndarray, original_grey: np.ndarray,
         return cv2.GaussianBlur(g, (0, 0), s1) - cv2.GaussianBlur(g, (0, 0), s2)
 
     return _pearson(band(drawing_grey), band(original_grey))
+
+
+# -- the scorecard as summary.json keeps it ---------------------------------------------------
+def _q(description: str, unit: str, default=..., **kw):
+    return Field(default, description=f"{description} [{unit}]", **kw)
+
+
+class Scorecard(BaseModel):
+    """summary.json's ``scorecard``: the run's drawing (its executed pen path, as ink) scored
+    against the image the user gave; the keys of :func:`scorecard` a run adds (the canvas
+    and pen width are summary.json's own keys). What each number does and does not capture:
+    docs/compare.md."""
+
+    model_config = ConfigDict(extra="allow")
+
+    target: str = _q("what the drawing was scored against: the original image as the user gave it (the "
+                     "run's source), or 'target.png' (the processed target) when the original could not be "
+                     "read again (an export whose image has moved)", "-")
+    coefficients: int = _q("K per axis at which metric is taken", "1", ge=1)
+    metric: float = _q("ε of the ink taken as a density against the target density (not the pen's time "
+                       "density: summary.json's metric_final)", "1/m²", ge=0, allow_inf_nan=False)
+    metric_uniform: float = _q("ε of perfectly uniform ink, for scale", "1/m²", ge=0, allow_inf_nan=False)
+    metric_ratio: float | None = _q("metric / metric_uniform: below 1 is better than uniform ink", "1", ge=0)
+    ssim_64: float = _q("SSIM of the ink's tones and the original's at 64 px wide", "1", ge=-1, le=1)
+    tone_correlation_64: float = _q("Pearson correlation of the same two 64 px images", "1", ge=-1, le=1)
+    structure_256: float = _q("correlation of the two images band-pass filtered at 256 px wide (features "
+                              "0.5–3 % of the width: eyes, edges, strokes)", "1", ge=-1, le=1)
+    pen_down_length_m: float = _q("length drawn with the pen down", "m", ge=0)
+    pen_up_length_m: float = _q("length travelled with the pen up", "m", ge=0)
+    total_length_m: float = _q("pen-down plus pen-up length", "m", ge=0)
+    strokes: int = _q("pen-down strokes", "1", ge=0)
+    pen_lifts: int = _q("pen lifts between strokes (strokes − 1)", "1", ge=0)
+    ink_coverage: float = _q("pen-down length × pen width / canvas area", "1", ge=0)
+    ink_fraction: float = _q("share of the ink image's pixels darker than mid-grey", "1", ge=0, le=1)
+    robot_seconds: float | None = _q("time the robot takes to draw it, pen moves and travel included (the "
+                                     "backend's estimate or stream, else the executed path's span)", "s", ge=0)
 
 
 # -- scoring -----------------------------------------------------------------------------------
@@ -269,19 +323,26 @@ def _original(image) -> tuple[np.ndarray, str]:
 
 
 def score(drawing: Drawing, image, *, coefficients: int = 50, contrast: str = "auto",
-          robot_seconds: float | Callable[[Drawing], float] | None = None) -> Score:
+          robot_seconds: float | Callable[[Drawing], float] | None = None, image_source: str | None = None,
+          ink: np.ndarray | None = None, target: Target | None = None) -> Score:
     """Score ``drawing`` against ``image`` (a path, or a grey array in [0, 1], as the user gave
     it). ``contrast`` is the step that makes the target density for ε (docs/design.md §2);
     the perceptual numbers use the image as it is. ``robot_seconds``: the time to draw it on
-    a robot, a number or a function of the drawing; default the drawing's own record."""
+    a robot, a number or a function of the drawing; default the drawing's own record.
+
+    A caller that has them already (a run being written) passes ``image_source`` (what the
+    card names as the target), ``ink`` (``drawing.ink()``) and ``target`` (the Target made from
+    ``image`` on the drawing's canvas), so nothing is rendered or fitted twice."""
     grey, target_source = _original(image)
+    target_source = image_source or target_source
     size = drawing.size
     if not 1 <= int(coefficients) <= 200:
-        raise UsageError(f"coefficients must be between 1 and 200 per axis; got {coefficients}")
-    ink = drawing.ink()
+        raise UsageError(f"{param('coefficients')} must be between 1 and 200 per axis; got {coefficients}")
+    ink = drawing.ink() if ink is None else ink
     dark = 1.0 - ink.astype(np.float32) / 255.0
 
-    target = Target.from_grey(grey, size, target_source, contrast)
+    if target is None:
+        target = Target.from_grey(grey, size, target_source, contrast)
     basis = Basis(int(coefficients), size)
     H, W = target.density.shape
     tables = basis.grid_tables(W, H)
@@ -338,6 +399,47 @@ def scorecard(drawing: Drawing, image, **kw) -> dict[str, Any]:
     return score(drawing, image, **kw).card
 
 
+def seconds_on(robot, drawing: Drawing) -> float | None:
+    """The time ``robot`` (a profile, its name or path) would take to draw ``drawing``: its
+    backend's ``estimate_seconds`` of the strokes, placed on the robot's canvas as ``export``
+    places a run (uniform scale, centred). None for a raster, or when the backend cannot say."""
+    from .profile import build, load_profile
+
+    prof = robot if hasattr(robot, "backend") else load_profile(robot)
+    if drawing.strokes is None:
+        return None
+    backend = build("backend", prof.backend.name, prof)
+    size, own = np.asarray(prof.size), np.asarray(drawing.size)
+    k = float(min(size / own))
+    offset = (size - k * own) / 2
+    strokes = [np.clip(np.asarray(q, float) * k + offset, 0.0, size) for q in drawing.strokes if len(q)]
+    seconds = backend.estimate_seconds(strokes, prof.size)
+    return None if seconds is None else float(seconds)
+
+
+def score_file(path, image, *, robot=None, coefficients: int = 50) -> Score:
+    """Score the drawing at ``path`` (a run directory, an SVG, a G-code file or a raster
+    image: :func:`read_drawing`) against ``image``. With ``robot`` (a profile name or path):
+    an SVG or G-code file is placed by that profile when its backend writes G-code, a raster
+    covers its canvas, ε uses its contrast step, and ``robot_seconds`` is the time that robot
+    would take (:func:`seconds_on`; else the drawing's own record)."""
+    from .profile import load_profile
+
+    prof = None if robot is None else load_profile(robot)
+    placing = None
+    if prof is not None and Path(path).suffix.lower() in (".svg", *GCODE_SUFFIXES):
+        try:
+            _plotter(prof)
+            placing = prof
+        except UsageError:  # not a plotter: the file's own page (SVG) or its ink's extent (G-code)
+            placing = None
+    drawing = read_drawing(path, size=None if prof is None else prof.size, profile=placing)
+    seconds = None if prof is None else seconds_on(prof, drawing)
+    return score(drawing, image, coefficients=coefficients,
+                 contrast="auto" if prof is None else prof.draw.contrast,
+                 robot_seconds=seconds if seconds is not None else drawing.seconds)
+
+
 def json_line(card: dict[str, Any]) -> str:
     """One line of JSON for scripts; non-finite numbers become null."""
     def clean(v):
@@ -374,7 +476,8 @@ def read_drawing(path, *, size=None, pen_width: float | None = None, profile=Non
 def read_run(run_dir) -> Drawing:
     """An ergoframe run directory: the executed path in trajectory.csv (its ``pen`` column
     when the plan lifts the pen), the canvas and pen width from summary.json; ``seconds`` is
-    the plotter's estimate (``plot_seconds``) when there is one, else the executed time."""
+    the run's time on the robot (its scorecard's ``robot_seconds``; in older runs the plotter's
+    ``plot_seconds``), else the executed time."""
     d = Path(run_dir)
     traj, summ = d / "trajectory.csv", d / "summary.json"
     for f in (traj, summ):
@@ -398,7 +501,10 @@ def read_run(run_dir) -> Drawing:
     pen = cols["pen"] > 0.5 if "pen" in cols else None
     drawing = Drawing.from_path(cols["t"], np.column_stack([cols["x"], cols["y"]]), pen, size, pen_width,
                                 source=str(d))
-    if isinstance(summary.get("plot_seconds"), (int, float)):
+    card = summary.get("scorecard") if isinstance(summary.get("scorecard"), dict) else {}
+    if isinstance(card.get("robot_seconds"), (int, float)):
+        drawing.seconds = float(card["robot_seconds"])
+    elif isinstance(summary.get("plot_seconds"), (int, float)):  # a run written before the scorecard
         drawing.seconds = float(summary["plot_seconds"])
     drawing.notes["summary_source"] = summary.get("source")
     return drawing

@@ -70,6 +70,7 @@ def test_every_key_states_its_unit():
     schema = summary_schema()
     props = dict(schema["properties"])
     props.update({f"canvas.{k}": v for k, v in schema["$defs"]["CanvasSize"]["properties"].items()})
+    props.update({f"scorecard.{k}": v for k, v in schema["$defs"]["Scorecard"]["properties"].items()})
     for key, prop in props.items():
         assert re.search(r" \[[^\]]+\]$", prop.get("description", "")), f"{key}: no unit in {prop!r}"
     assert "Unit-suffix rule" in schema["description"]
@@ -80,6 +81,19 @@ def test_summary_keeps_every_key_and_gains_schema_version(run_dir):
     assert set(KEYS_BEFORE) <= set(s)
     assert s["schema_version"] == SCHEMA_VERSION
     assert set(KEYS_BEFORE) | {"schema_version"} <= set(summary_schema()["required"])
+
+
+def test_summary_carries_the_scorecard_against_the_original(run_dir):
+    from ergoframe.score import read_run, scorecard
+    from ergoframe.target import render_text
+
+    card = json.loads((run_dir / "summary.json").read_text())["scorecard"]
+    assert card["target"] == "text:N" and card["coefficients"] == 10 and card["robot_seconds"] == pytest.approx(2.0)
+    # the same numbers as scoring the run directory afterwards against the image the user gave
+    again = scorecard(read_run(run_dir), render_text("N", aspect=0.18 / 0.2), coefficients=10)
+    for key in ("metric", "ssim_64", "structure_256", "pen_down_length_m", "ink_fraction"):
+        assert card[key] == pytest.approx(again[key], rel=1e-3, abs=1e-6), key
+    assert Run.open(run_dir).summary.scorecard.strokes == 1
 
 
 def test_backend_keys_are_kept(tmp_path):

@@ -175,7 +175,17 @@ class GcodeBackend(Backend):
         run_dir.write_bytes("drawing.gcode", ("\n".join(lines) + "\n").encode("ascii"))
         run_dir.write_bytes("drawing.svg", self._svg(polys, A, to_paper, job))
         summary = self._summary(polys, stats, before, A, to_paper, size)
-        return Execution(t=plan.t, xy=plan.pen, pen_down=plan.pen_down, summary=summary)
+        return Execution(t=plan.t, xy=plan.pen, pen_down=plan.pen_down, summary=summary,
+                         seconds=stats["plot_seconds"])
+
+    def estimate_seconds(self, strokes, size) -> float:
+        """The plot time of pen-down polylines (canvas metres), prepared as execute prepares a
+        plan's strokes (joined, simplified, rounded)."""
+        p: Params = self.params
+        A, _ = machine_transform(p, size)
+        polys = self._join([_apply(A, np.asarray(q, float)) for q in strokes if len(q)])
+        polys = [self._dedupe(np.round(q[simplify(q, p.max_deviation)], p.decimals)) for q in polys]
+        return self._estimate(polys)["plot_seconds"]
 
     def _toolpath(self, plan, size, A: np.ndarray) -> tuple[list[np.ndarray], int]:
         """The strokes in machine units, simplified and rounded as the machine gets them; and

@@ -49,7 +49,7 @@ class BaxterBackend(Backend):
         _write_joints(run_dir, pipe.joint_names, res)
         t_draw = ev["t"] - ev["t"][0]
         return Execution(t=t_draw, xy=ev["xy"], columns={"plan_t": ev["s"], "height": ev["height"]},
-                         summary=self._summary(motion, ev, res))
+                         summary=self._summary(motion, ev, res), seconds=float(res.t[-1]))
 
     def _stream(self, pipe: BaxterPipeline, motion: Motion, run_dir) -> StreamResult:
         """Every command through the transport; StreamStopped (no run written) after a safe stop."""

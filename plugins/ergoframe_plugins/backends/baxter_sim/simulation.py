@@ -119,7 +119,7 @@ class Simulation:
         d = res.phase_mask("draw")
         t_draw = res.t[d] - res.t[d][0]
         tick_force = contact.per_tick(self.n, len(res.t))
-        return Execution(t=t_draw, xy=track.cxy[d], summary=summary,
+        return Execution(t=t_draw, xy=track.cxy[d], summary=summary, seconds=float(res.t[-1]),
                          columns={"plan_t": res.s[d], "height": track.above[d], "force": tick_force[d]})
 
     def _tracking(self, res: StreamResult, t, xy) -> _Tracking:
