@@ -56,6 +56,8 @@ def test_export_to_a_plotter_gives_valid_gcode_of_the_same_path(canvas_run, tmp_
     orig = json.loads((canvas_run / "summary.json").read_text())
     assert s["robot"] == robot and s["backend"] == "gcode" and s["exported_from"] == str(canvas_run)
     assert s["controller"] == orig["controller"] and s["plan_seconds"] == orig["plan_seconds"]
+    # scored against the original (the text read again), timed by the plotter's estimate
+    assert s["scorecard"]["target"] == "text:E" and s["scorecard"]["robot_seconds"] == s["plot_seconds"]
 
     # The path is the run's, fitted onto this robot's canvas by a uniform scale.
     size = load_profile(robot).size

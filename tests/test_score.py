@@ -63,6 +63,16 @@ def test_coefficients_are_basis_phi_k():
     assert np.allclose(S._coefficients(d, b.grid_tables(54, 60)), b.phi_k(d), rtol=1e-10, atol=1e-12)
 
 
+def test_tone_ssim_is_scikit_images():
+    from skimage.metrics import structural_similarity
+
+    rng = np.random.default_rng(1)
+    a = rng.random((71, 64))
+    b = np.clip(0.5 * a + 0.4 * rng.random(a.shape), 0, 1)
+    ref = structural_similarity(a, b, data_range=1.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
+    assert S.tone_ssim(a, b) == pytest.approx(ref, rel=1e-9)
+
+
 def test_own_source_beats_another_image(portrait_drawing):
     own = S.scorecard(portrait_drawing, load_sample("portrait"))
     other = S.scorecard(portrait_drawing, load_sample("landscape"))
@@ -264,3 +274,65 @@ def test_gallery_ships_varied_free_images_with_sources():
     kinds = " ".join(e["kind"] for e in entries)
     for word in ("portrait", "busy", "grey", "dark", "animal", "objects", "night", "landscape", "line drawing", "text"):
         assert word in kinds, word
+
+
+# -- the command line (subprocess, real files) ----------------------------------------------------
+def _cli(*args, cwd=None):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "ergoframe.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd)
+
+
+def test_cli_scores_a_run_an_svg_and_gcode_with_one_json_line(plotter_run, tmp_path):
+    from importlib import resources
+
+    portrait = resources.files("ergoframe.samples") / "portrait.png"
+    summary = json.loads((plotter_run / "summary.json").read_text())
+    cards = {}
+    for name, extra in (("run", ["--figure", tmp_path / "f.png"]), ("drawing.svg", ["--robot", "plotter"]),
+                        ("drawing.gcode", ["--robot", "plotter"])):
+        path = plotter_run if name == "run" else plotter_run / name
+        r = _cli("score", path, "--target", portrait, "--json", *extra)
+        assert r.returncode == 0, r.stderr
+        assert len(r.stdout.splitlines()) == 1
+        cards[name] = json.loads(r.stdout)
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+    # the run directory scores as its own summary says
+    assert cards["run"]["metric"] == pytest.approx(summary["scorecard"]["metric"], rel=1e-3)
+    assert cards["run"]["robot_seconds"] == pytest.approx(summary["plot_seconds"])
+    # the plotter's estimate of the G-code it wrote, read back through the profile
+    assert cards["drawing.gcode"]["robot_seconds"] == pytest.approx(summary["plot_seconds"], rel=0.01)
+    for name in ("drawing.svg", "drawing.gcode"):
+        assert cards[name]["ssim_64"] == pytest.approx(cards["run"]["ssim_64"], abs=0.03)
+
+
+@pytest.mark.parametrize("suffix, text, line", [
+    (".svg", SVG_OK.replace("M0,10 L20,10 L20,30", "M0,10 L20,x10"), 4),
+    (".gcode", SERVO.replace("G1 X20 Y20", "G1 X20 Y2O"), 9),
+])
+def test_cli_malformed_file_is_one_line_naming_file_and_line(tmp_path, suffix, text, line):
+    f = tmp_path / f"bad{suffix}"
+    f.write_text(text)
+    r = _cli("score", f, "--target", tmp_path / "unused.png")
+    assert r.returncode == 1 and r.stdout == ""
+    assert len(r.stderr.splitlines()) == 1 and str(f) in r.stderr and f"line {line}:" in r.stderr, r.stderr
+
+
+def test_cli_compare_writes_figure_and_tables(tmp_path):
+    out = tmp_path / "cmp"
+    r = _cli("compare", "portrait", "--planners", "cfec,classic", "--duration", "10", "-K", "20", "--out", out)
+    assert r.returncode == 0, r.stderr
+    rows = {row["planner"]: row for row in json.loads((out / "compare.json").read_text())}
+    assert set(rows) == {"cfec", "classic"}
+    for row in rows.values():
+        for key in ("metric", "ssim_64", "structure_256", "plan_seconds", "strokes", "pen_lifts", "robot_seconds"):
+            assert row[key] is not None, key
+        assert row["robot_seconds"] == pytest.approx(10.0)  # the canvas: the drawing time itself
+    assert rows["cfec"]["pen_lifts"] == 0 and rows["classic"]["pen_lifts"] == rows["classic"]["strokes"] - 1 > 10
+    md = (out / "compare.md").read_text()
+    assert "| classic |" in md and "| cfec |" in md and "| classic |" in r.stdout
+    assert (out / "compare.png").stat().st_size > 30_000
+    again = _cli("compare", "portrait", "--planners", "cfec", "--out", out)
+    assert again.returncode == 1 and "--overwrite" in again.stderr and len(again.stderr.splitlines()) == 1
