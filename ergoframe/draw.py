@@ -13,7 +13,7 @@ import numpy as np
 
 from . import registry
 from .basis import Basis
-from .errors import IncompatibleError, PlanningError, UsageError, param
+from .errors import ErgoframeError, IncompatibleError, PlanningError, UsageError, param
 from .interfaces import Job, Plan, Problem
 from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
@@ -62,6 +62,23 @@ def compatible_controllers(dynamics) -> list[str]:
     return ok
 
 
+def _fit_dynamics(profile: Profile, s: Settings) -> Settings:
+    """The profile's default dynamics model, or, when the chosen controller cannot drive it, the
+    first other model the profile configures that it can (a stroke planner on a robot whose
+    default is a pen with inertia). Unchanged when none fits: _draw then says why."""
+    try:
+        cls = registry.load("controller", s.controller)
+        if cls.unsupported_reason(build("dynamics", s.dynamics, profile)) is None:
+            return s
+        for name in profile.dynamics:
+            if name != s.dynamics and name in registry.names("dynamics") \
+                    and cls.unsupported_reason(build("dynamics", name, profile)) is None:
+                return s.model_copy(update={"dynamics": name})
+    except ErgoframeError:
+        pass  # an unknown or broken plugin is reported by _draw, in its words
+    return s
+
+
 def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, float]:
     """Plan, timed, and check what came back: a Plan of the right shapes, finite throughout."""
     t0 = time.perf_counter()
@@ -96,6 +113,8 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                               overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
                          controller=controller, dynamics=dynamics, seed=seed)
+    if dynamics is None:
+        s = _fit_dynamics(profile, s)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 

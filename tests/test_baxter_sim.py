@@ -131,6 +131,30 @@ def test_the_joint_log_has_commanded_and_simulated_joints(run):
     assert 0 < err < 0.01
 
 
+def test_the_classic_planner_is_drawn_by_the_simulated_arm_with_its_pen_lifts(tmp_path):
+    from ergoframe_plugins.backends.baxter.planning import PHASES
+
+    res = draw(profile_with(tmp_path), text="L", controller="classic", duration=6.0, coefficients=20,
+               out=tmp_path / "run")
+    s = res.summary
+    # the profile's default dynamics (a pen with inertia) cannot be timed stroke by stroke
+    assert s["dynamics"] == "single_integrator"
+    n = s["plan_info"]["strokes"]
+    assert s["strokes"] == n > 3 and s["pen_lifts"] == s["plan_info"]["pen_lifts"] == n - 1
+    j = read_csv(res.out / "joints.csv")
+    travel = j["phase"] == PHASES.index("travel")
+    assert travel.any() and j["tip_height"][travel].min() > 0.9 * 0.03  # the profile's pen_lift
+    tr = read_csv(res.out / "trajectory.csv")
+    assert np.count_nonzero(np.diff(np.r_[0, tr["pen"].astype(int)]) == 1) == n
+    assert s["warnings"] == [] and s["pen_on_board_share"] > 0.97
+    card = s["scorecard"]
+    assert card["pen_lifts"] == n - 1 and card["robot_seconds"] == s["stream_seconds"] > 6.0
+    # the ink is the strokes, not the travel: it looks like the drawing the plan describes
+    ink = cv2.imread(str(res.out / "ink.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    drawn = cv2.imread(str(res.out / "drawing.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    assert ink_likeness(1 - ink, 1 - drawn) > 0.9
+
+
 def test_a_pen_that_misses_the_board_is_reported(tmp_path):
     """The board 3 mm further away than planned: no ink, warnings in summary.json and Python."""
     prof = profile_with(tmp_path, press_depth=-0.003)

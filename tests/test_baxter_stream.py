@@ -80,6 +80,29 @@ def test_pen_tip_tracks_the_planned_path_within_a_millimetre(pipe, streamed):
     assert h[0] == pytest.approx(pipe.p.pen_lift, abs=1e-3)
 
 
+def test_a_plan_that_lifts_the_pen_is_drawn_stroke_by_stroke(pipe):
+    """Three strokes: after each the pen goes straight off the board by pen_lift, travels at
+    that height along the plan's pen-up path and comes straight down onto the next one."""
+    t, xy = lissajous(6.0)
+    pen = np.ones(len(t), bool)
+    pen[150:200] = pen[380:430] = False  # two pen-up travels
+    motion = pipe.solve(t, xy, SIZE, pen)
+    res = pipe.stream(motion)
+    check_limits(pipe, res.q, res.qd, res.qdd, res.jerk)
+    order = [PHASES[p] for p in res.phase[np.r_[True, np.diff(res.phase) != 0]]]
+    assert order == ["approach"] + ["pen_down", "draw", "pen_up", "travel"] * 2 + ["pen_down", "draw", "pen_up", "return"]
+    assert motion.info["strokes"] == 3 and motion.info["pen_lifts"] == 2
+    P, _ = pipe.arm.fk_many(res.q[res.phase_mask("travel")])
+    _, height = motion.board.canvas(P)
+    assert height.min() > 0.95 * pipe.p.pen_lift  # nowhere near the board between strokes
+    ev = pipe.evaluate(res, motion, t, xy)
+    assert ev["tracking_max_mm"] < 1.0 and ev["pen_height_max_mm"] < 1.0
+    # the executed path: the strokes with the pen on the board, the lifts and travel between
+    runs = np.count_nonzero(np.diff(np.r_[0, ev["pen"].astype(int)]) == 1)
+    assert runs == 3 and (ev["height"][~ev["pen"]] > -1e-3).all()
+    assert np.diff(ev["t"]).max() == pytest.approx(pipe.dt)  # no gap: every tick of the span
+
+
 def test_a_slow_path_keeps_its_canvas_timing(pipe):
     t, xy = lissajous(duration=30.0)
     motion = pipe.solve(t, xy, SIZE)

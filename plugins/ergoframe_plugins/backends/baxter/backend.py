@@ -10,7 +10,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ergoframe import registry
-from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
 
 from .params import BaxterParams
@@ -38,17 +37,15 @@ class BaxterBackend(Backend):
         return BaxterPipeline(self.params)
 
     def execute(self, plan, job, run_dir):
-        if plan.pen_down is not None and not np.asarray(plan.pen_down, bool).all():
-            raise PlanningError("the baxter backend draws one continuous stroke; this plan lifts the pen "
-                                "(pen_down has False samples), which it does not support yet")
         pipe = self.pipeline()
         t, xy = np.asarray(plan.t, float), np.asarray(plan.pen, float)
-        motion = pipe.solve(t, xy, job.size)  # everything is solved before anything moves
+        motion = pipe.solve(t, xy, job.size, plan.pen_down)  # everything is solved before anything moves
         res = self._stream(pipe, motion, run_dir)
         ev = pipe.evaluate(res, motion, t, xy)
         _write_joints(run_dir, pipe.joint_names, res)
         t_draw = ev["t"] - ev["t"][0]
         return Execution(t=t_draw, xy=ev["xy"], columns={"plan_t": ev["s"], "height": ev["height"]},
+                         pen_down=None if ev["pen"].all() else ev["pen"],
                          summary=self._summary(motion, ev, res), seconds=float(res.t[-1]))
 
     def _stream(self, pipe: BaxterPipeline, motion: Motion, run_dir) -> StreamResult:

@@ -15,11 +15,11 @@ from ergoframe.errors import PlanningError
 from .board import Board
 from .kinematics import ArmModel
 from .params import BaxterParams
-from .planning import Motion, pen_lift_segment, plan_motion, smooth_path
+from .planning import Motion, pen_lift_segment, plan_motion, smooth_runs
 from .stream import StopRequest, Streamer, StreamResult
 from .timing import Limits
 
-__all__ = ["BaxterPipeline", "motion_summary"]
+__all__ = ["BaxterPipeline", "motion_summary", "drawing_span"]
 
 PATH_SEARCH_SECONDS = 0.1  # tracking error: the tip is matched to the plan within ± this of its time
 MIN_PATH_SEARCH = 5  # … and at least this many plan samples either side
@@ -43,18 +43,22 @@ class BaxterPipeline:
         b = self.p.board
         return Board.from_center(b.center, b.normal, b.up, size)
 
-    def solve(self, t: np.ndarray, xy: np.ndarray, size: tuple[float, float]) -> Motion:
-        """The whole motion, every point solved and timed; PlanningError if any is not."""
+    def solve(self, t: np.ndarray, xy: np.ndarray, size: tuple[float, float],
+              pen_down: np.ndarray | None = None) -> Motion:
+        """The whole motion, every point solved and timed; PlanningError if any is not.
+        ``pen_down`` (per sample, optional): the plan's strokes, with pen lifts between."""
         t = np.asarray(t, float)
         xy = np.asarray(xy, float)
         if len(t) < 2:
             raise PlanningError("the plan has fewer than two samples; nothing to draw")
+        if pen_down is not None and np.asarray(pen_down, bool).all():
+            pen_down = None  # one stroke
         h = float(np.median(np.diff(t)))
-        smooth = smooth_path(xy, h, self.p.smoothing)
+        smooth = smooth_runs(xy, pen_down, h, self.p.smoothing)
         board = self.board(size)
         motion = plan_motion(self.arm, board, self.limits, t, smooth, start=np.array(self.p.start_posture),
                              dt=self.dt, pen_lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
-                             max_joint_step=self.p.max_joint_step)
+                             max_joint_step=self.p.max_joint_step, pen_down=pen_down)
         motion.info["smoothing_max_mm"] = float(np.linalg.norm(smooth - xy, axis=1).max() * 1e3)
         return motion
 
@@ -70,23 +74,39 @@ class BaxterPipeline:
         return streamer.run(motion.stacked(), send=send, stop=stop, lift=lift, realtime=realtime)
 
     def evaluate(self, res: StreamResult, motion: Motion, t: np.ndarray, xy: np.ndarray) -> dict[str, Any]:
-        """Forward kinematics of the streamed joints against the planned (unsmoothed) path."""
-        d = res.phase_mask("draw")
-        P, _ = self.arm.fk_many(res.q[d])
+        """Forward kinematics of the streamed joints against the planned (unsmoothed) path.
+
+        ``t``, ``xy``, ``height``, ``s`` and ``pen`` (on the board: the draw phase) cover the
+        ticks from the first stroke's start to the last one's end, pen lifts and travel
+        included; the tracking errors are those of the drawing alone."""
+        span = drawing_span(res)
+        P, _ = self.arm.fk_many(res.q[span])
         cxy, height = motion.board.canvas(P)
-        s = res.s[d]
-        e_path, e_time = _tracking_errors(P, s, motion.board, t, xy)
+        pen = res.phase_mask("draw")[span]
+        s = res.s[span]
+        e_path, e_time = _tracking_errors(P[pen], s[pen], motion.board, t, xy)
         lim = self.limits
         margins = np.minimum(res.q - lim.lower, lim.upper - res.q).min(axis=0)
         return {
-            "t": res.t[d], "xy": cxy, "height": height, "s": s,
+            "t": res.t[span], "xy": cxy, "height": height, "s": s, "pen": pen,
             **_rms_max_mm("tracking", e_path),
             **_rms_max_mm("timing", e_time),
-            "pen_height_max_mm": float(np.abs(height).max() * 1e3) if len(height) else 0.0,
+            "pen_height_max_mm": float(np.abs(height[pen]).max() * 1e3) if pen.any() else 0.0,
             "limit_usage": _limit_usage(res, lim),
             "min_joint_margin_rad": float(margins.min()),
             "min_joint_margin_joint": self.joint_names[int(np.argmin(margins))],
         }
+
+
+def drawing_span(res: StreamResult) -> np.ndarray:
+    """The ticks from the first draw tick to the last (a boolean mask; every draw tick when
+    the plan is one stroke)."""
+    d = res.phase_mask("draw")
+    span = np.zeros(len(d), bool)
+    if d.any():
+        i = np.flatnonzero(d)
+        span[i[0] : i[-1] + 1] = True
+    return span
 
 
 def motion_summary(motion: Motion, ev: dict[str, Any], res: StreamResult) -> dict[str, Any]:
@@ -100,6 +120,8 @@ def motion_summary(motion: Motion, ev: dict[str, Any], res: StreamResult) -> dic
         "board_pose": motion.board.T.tolist(),
         "phase_seconds": motion.info["phase_seconds"],
         "stream_seconds": float(res.t[-1]),
+        "strokes": motion.info["strokes"],
+        "pen_lifts": motion.info["pen_lifts"],
     }
 
 

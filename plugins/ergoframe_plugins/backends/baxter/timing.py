@@ -92,7 +92,8 @@ class TimeLaw:
         cap = np.minimum(max_rate, sd_j) ** 2  # bound on x = ṡ² per knot
         # TOPP-RA's grid: every m-th knot and the last; each gridpoint takes the tightest cap
         # of the knots in its two neighbouring grid intervals.
-        m = max(1, int(round(grid_step / h)))
+        # (At least three gridpoints: with only the two ends, both at rest, there is no timing.)
+        m = max(1, min(int(round(grid_step / h)), (len(Q) - 1) // 2))
         idx = np.unique(np.r_[np.arange(0, len(Q), m), len(Q) - 1])
         self.s_grid = knots[idx]
         span = np.minimum.reduceat(cap, idx)  # knots idx[j] … idx[j+1]-1
@@ -201,6 +202,8 @@ def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,
     if np.abs(Q - Q[0]).max() < 1e-12:  # nothing moves: one tick at rest
         z = np.zeros((2, Q.shape[1]))
         return Segment(phase, Q[[0, -1]].copy(), z, z.copy(), np.array([0.0, (n - 1) * h]))
+    if n == 2:  # a one-step move (a short stroke between pen lifts): a midpoint gives it a timing
+        Q, h = np.vstack([Q[0], 0.5 * (Q[0] + Q[1]), Q[1]]), 0.5 * h
     law = TimeLaw(Q, h, limits, max_rate)
     for _ in range(MAX_REPAIRS):
         tc, r = law.check()

@@ -15,7 +15,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend
 
 from ..baxter.pipeline import BaxterPipeline
@@ -48,13 +47,10 @@ class BaxterSimBackend(Backend):
                            gravity=p.gravity, gui=p.gui)
 
     def execute(self, plan, job, run_dir):
-        if plan.pen_down is not None and not np.asarray(plan.pen_down, bool).all():
-            raise PlanningError("the baxter_sim backend draws one continuous stroke; this plan lifts the pen "
-                                "(pen_down has False samples), which it does not support yet")
         p = self.params
         pipe = self.pipeline()
         t, xy = np.asarray(plan.t, float), np.asarray(plan.pen, float)
-        motion = pipe.solve(t, xy, job.size)  # unreachable boards fail here, before any physics
+        motion = pipe.solve(t, xy, job.size, plan.pen_down)  # unreachable boards fail here, before any physics
         wall0 = time.perf_counter()
         with SimWorld(self.world_config(job.pen_width), motion.board) as world:
             load_seconds = time.perf_counter() - wall0

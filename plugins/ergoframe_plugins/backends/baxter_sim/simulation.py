@@ -17,7 +17,7 @@ import numpy as np
 
 from ergoframe.interfaces import Execution
 
-from ..baxter.pipeline import BaxterPipeline, motion_summary
+from ..baxter.pipeline import BaxterPipeline, drawing_span, motion_summary
 from ..baxter.planning import PHASES
 from ..baxter.stream import StreamResult
 from .ink import InkGrid, ink_likeness, overlay
@@ -116,11 +116,13 @@ class Simulation:
             warnings.warn(msg, SimWarning, stacklevel=2)
         self._write_files(run_dir, res, camera, track, ink.image)
         summary = self._summary(res, track, contact, ink, warns, load_seconds, sim_wall)
-        d = res.phase_mask("draw")
-        t_draw = res.t[d] - res.t[d][0]
+        span = drawing_span(res)  # first stroke's start to last one's end, pen lifts included
+        pen = res.phase_mask("draw")[span]
+        t_draw = res.t[span] - res.t[span][0]
         tick_force = contact.per_tick(self.n, len(res.t))
-        return Execution(t=t_draw, xy=track.cxy[d], summary=summary, seconds=float(res.t[-1]),
-                         columns={"plan_t": res.s[d], "height": track.above[d], "force": tick_force[d]})
+        return Execution(t=t_draw, xy=track.cxy[span], summary=summary, seconds=float(res.t[-1]),
+                         pen_down=None if pen.all() else pen,
+                         columns={"plan_t": res.s[span], "height": track.above[span], "force": tick_force[span]})
 
     def _tracking(self, res: StreamResult, t, xy) -> _Tracking:
         """The simulated robot per control tick, against the plan and against the commands."""
