@@ -145,12 +145,12 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
 
 
 def table_markdown(rows: list[dict[str, Any]], columns=TABLE_COLUMNS) -> str:
-    """The rows as a Markdown table (3 significant digits)."""
+    """The rows as a Markdown table (3 significant digits; whole numbers from 1000)."""
     def fmt(v):
         if v is None:
             return "–"
         if isinstance(v, float):
-            return f"{v:.3g}"
+            return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.3g}"  # seconds on a robot: no 1.28e+03
         return str(v)
 
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
