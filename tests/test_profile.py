@@ -160,7 +160,7 @@ def test_a_builtin_section_is_checked_before_any_plugin_is_used(tmp_path, run_cl
     code, out, err = run_cli("draw", "--robot", p, "--duration", "1", "--out", tmp_path / "run")
     assert code == 1 and not (tmp_path / "run").exists()
     assert err.strip() == (f"ergoframe: error: {p}: 'controllers.ptoo' names no installed controller 'ptoo'. "
-                           "Valid controller names: cfec, eisac, pto. Did you mean 'pto'? See 'ergoframe list'.")
+                           "Valid controller names: cfec, classic, eisac, pto, salient. Did you mean 'pto'? See 'ergoframe list'.")
 
 
 def test_an_unknown_plugin_as_a_section_key(site, tmp_path):
