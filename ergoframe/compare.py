@@ -8,7 +8,6 @@ it (``ergoframe.score``). Library functions only; the command line lives in ``cl
 """
 from __future__ import annotations
 
-import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,10 +16,11 @@ from typing import Any, Callable
 import numpy as np
 
 from . import registry
-from .errors import UsageError
+from .errors import InputError, OutputError, UsageError, param
+from .run import RunDir
 from .score import Score, read_run, score
 
-__all__ = ["compare", "Comparison", "figure", "draw_with_target", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
+__all__ = ["compare", "Comparison", "figure", "resolve_image", "TABLE_COLUMNS", "table_markdown", "DEFAULT_PLANNERS"]
 
 DEFAULT_PLANNERS = ("cfec", "eisac", "pto", "classic", "salient")
 TABLE_COLUMNS = ("planner", "metric", "metric_ratio", "ssim_64", "tone_correlation_64", "structure_256",
@@ -36,38 +36,6 @@ class Comparison:
     metric_curves: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
-@contextlib.contextmanager
-def _problem_carries_target():
-    """Stage-1 stand-in until ``draw`` passes ``Problem.target`` itself: wrap draw._draw so
-    the Problem it builds gets the target's density. A no-op once draw sets the field."""
-    from . import draw as d
-
-    orig_draw, orig_problem = d._draw, d.Problem
-    box: dict[str, Any] = {}
-
-    def _draw(profile, s, source, target, out, progress):
-        box["target"] = target.density
-        return orig_draw(profile, s, source, target, out, progress)
-
-    def Problem(*args, **kw):
-        kw.setdefault("target", box.get("target"))
-        return orig_problem(*args, **kw)
-
-    d._draw, d.Problem = _draw, Problem
-    try:
-        yield
-    finally:
-        d._draw, d.Problem = orig_draw, orig_problem
-
-
-def draw_with_target(robot="canvas", **kw):
-    """``ergoframe.draw.draw`` with ``Problem.target`` set (see _problem_carries_target)."""
-    from .draw import draw
-
-    with _problem_carries_target():
-        return draw(robot, **kw)
-
-
 def _dynamics_for(planner: str, profile) -> str | None:
     """The profile's dynamics model if the planner can drive it, else single_integrator when
     the planner can (stroke planners need a bounded-speed pen), else None (skip)."""
@@ -81,22 +49,72 @@ def _dynamics_for(planner: str, profile) -> str | None:
     return None
 
 
+def resolve_image(image) -> Path:
+    """An image file, or the name of a built-in sample (portrait, landscape, letter) or of a
+    gallery image (``ergoframe.gallery``): the file to draw."""
+    from importlib import resources
+
+    from . import gallery
+    from .target import sample_names
+
+    p = Path(image)
+    if p.is_file():
+        return p
+    name = str(image)
+    if name in sample_names():
+        return Path(str(resources.files("ergoframe.samples") / f"{name}.png"))
+    if name in gallery.names():
+        return gallery.path(name)
+    raise InputError(f"{p}: no such image file (nor a sample: {', '.join(sample_names())}; "
+                     f"nor a gallery image: {', '.join(gallery.names())})")
+
+
+OUTPUTS = ("compare.json", "compare.md", "compare.png")
+
+
+def _check_out(out: Path, planners, overwrite: bool) -> None:
+    """``out`` may be new, empty, or an earlier comparison (replaced with ``overwrite``);
+    never a directory holding anything else."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise OutputError(f"{param('out')} {out}: exists and is not a directory")
+    names = {q.name for q in out.iterdir()}
+    if not names:
+        return
+    if "compare.json" not in names:
+        raise OutputError(f"{param('out')} {out}: is a non-empty directory that is not an earlier comparison; "
+                          "choose a new path")
+    if not overwrite:
+        raise OutputError(f"{param('out')} {out}: holds an earlier comparison; choose a new path, or set "
+                          f"{param('overwrite')} to replace it")
+    for name in planners:  # each run directory is checked (and replaced) by draw itself
+        RunDir.check(out / name, overwrite)
+
+
 def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, out: str | Path,
             duration: float | None = None, coefficients: int | None = None, seed: int | None = None,
-            robot_seconds: Callable | None = None, progress: Callable[[str, float], None] | None = None
-            ) -> Comparison:
-    """Run each planner on ``image`` with ``robot``'s profile into ``out/<planner>/`` and score
-    each drawing against the image. Writes ``out/compare.json`` (the rows) and returns them."""
+            overwrite: bool = False, robot_seconds: Callable | None = None,
+            progress: Callable[[str, float], None] | None = None) -> Comparison:
+    """Run each planner on ``image`` (a file, or a sample or gallery name: :func:`resolve_image`)
+    with ``robot``'s profile into ``out/<planner>/`` and score each drawing against the image.
+    Writes ``out/compare.json`` (the rows) and ``out/compare.md`` (the table) and returns them;
+    :func:`figure` draws the figure. An earlier comparison at ``out`` is replaced only with
+    ``overwrite``."""
+    from .draw import draw
     from .profile import load_profile
 
     planners = list(planners)
+    if not planners:
+        raise UsageError(f"{param('planners')}: name at least one planner")
     unknown = [p for p in planners if p not in registry.names("controller")]
     if unknown:
-        raise UsageError(f"--planners: unknown planner(s) {', '.join(unknown)}; installed: "
+        raise UsageError(f"{param('planners')}: unknown planner(s) {', '.join(unknown)}; installed: "
                          f"{', '.join(registry.names('controller'))}")
     profile = load_profile(robot)
+    image = resolve_image(image)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    _check_out(out, planners, overwrite)
     K = profile.draw.coefficients if coefficients is None else int(coefficients)
     result = Comparison(out=out, rows=[])
     for name in planners:
@@ -105,8 +123,8 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
             result.rows.append({"planner": name, "skipped": "cannot drive this robot's dynamics"})
             continue
         cb = (lambda f, name=name: progress(name, f)) if progress else None
-        run = draw_with_target(robot, image=image, controller=name, dynamics=dyn, duration=duration,
-                               coefficients=K, seed=seed, out=out / name, progress=cb)
+        run = draw(robot, image=image, controller=name, dynamics=dyn, duration=duration,
+                   coefficients=K, seed=seed, out=out / name, overwrite=overwrite, progress=cb)
         drawing = read_run(run.out)
         sc = score(drawing, image, coefficients=K, contrast=profile.draw.contrast, robot_seconds=robot_seconds)
         info = run.summary.get("plan_info", {})
@@ -117,19 +135,22 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
                "run": str(run.out)}
         result.rows.append(row)
         result.scores[name] = sc
-        m = np.loadtxt(run.out / "metric.csv", delimiter=",", skiprows=1, ndmin=2)
-        result.metric_curves[name] = (m[:, 0], m[:, 1])
+        t, eps = run.run.metric()
+        result.metric_curves[name] = (t, eps)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(json.dumps(result.rows, indent=1, default=float) + "\n")
+    title = f"{image.name} on {profile.name}, {duration or profile.draw.duration:g} s each, K = {K}"
+    (out / "compare.md").write_text(f"# {title}\n\n" + table_markdown(result.rows))
     return result
 
 
 def table_markdown(rows: list[dict[str, Any]], columns=TABLE_COLUMNS) -> str:
-    """The rows as a Markdown table (3 significant digits)."""
+    """The rows as a Markdown table (3 significant digits; whole numbers from 1000)."""
     def fmt(v):
         if v is None:
             return "–"
         if isinstance(v, float):
-            return f"{v:.3g}"
+            return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.3g}"  # seconds on a robot: no 1.28e+03
         return str(v)
 
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
