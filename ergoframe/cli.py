@@ -14,7 +14,7 @@ _EPILOG = "Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60\
 FLAGS = {
     "robot": "--robot", "image": "--image", "text": "--text", "sample": "--sample",
     "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
-    "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed",
+    "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed", "fit": "--fit",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
     "run_dir": "RUN_DIR",
 }
@@ -71,6 +71,10 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     d.add_argument("--dt", type=_positive_float("--dt"), help="control period, seconds")
     d.add_argument("--contrast", choices=("auto", "none", "clahe"),
                    help="contrast step before φ ∝ 1 − I (default auto: background level becomes white)")
+    d.add_argument("--fit", metavar="contain|cover|crop:x0,y0,x1,y1",
+                   help="how the image fits the canvas: contain (whole image, white margins; the default), "
+                   "cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 (that box, in "
+                   "fractions of the image's width and height from its top-left corner)")
     d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
     d.add_argument("--backend-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the profile's backend.params (YAML value), repeatable")
@@ -191,7 +195,7 @@ def cmd_draw(a) -> int:
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
-                   contrast=a.contrast, seed=a.seed, backend_params=_backend_params(a), out=a.out,
+                   contrast=a.contrast, seed=a.seed, fit=a.fit, backend_params=_backend_params(a), out=a.out,
                    overwrite=a.overwrite, progress=update)
     finally:
         if bar is not None:

@@ -81,10 +81,12 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
+         fit=None, backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
          progress: Callable[[float], None] | None = None) -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went.
 
+    ``fit``: how the image fits the canvas, ``contain``, ``cover`` or ``crop:x0,y0,x1,y1``
+    (ergoframe.target.parse_fit; default the profile's ``draw.fit``).
     ``out`` is the run directory (default: a new one under ``ergoframe-runs/``); an earlier
     run there is replaced only with ``overwrite``, and a directory holding anything else never.
     """
@@ -95,9 +97,9 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
         profile.plugin_params("backend", profile.backend.name, backend_params,
                               overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
-                         controller=controller, dynamics=dynamics, seed=seed)
+                         controller=controller, dynamics=dynamics, seed=seed, fit=fit)
     grey, source = _choose_source(profile, image, text, sample)
-    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
+    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit)
 
     return _draw(profile, s, source, target, backend_params, out, overwrite, progress)
 

@@ -28,10 +28,11 @@ from pathlib import Path
 from typing import Any, Callable, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
 from . import registry
-from .errors import PluginError, ProfileError, UnknownPluginError
+from .errors import PluginError, ProfileError, UnknownPluginError, UsageError
 from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, reported_error
 
 __all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS"]
@@ -65,8 +66,22 @@ class DrawDefaults(_Strict):
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
     contrast: Literal["auto", "none", "clahe"] = "auto"
+    fit: str = Field("contain", description="how an image fits the canvas: contain (whole image, white "
+                     "margins), cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 "
+                     "(that box, fractions of the image's width and height from its top-left corner)")
     seed: int = 0
     start: tuple[float, float] = Field((0.5, 0.5), description="pen start, fractions of the canvas")
+
+
+    @field_validator("fit")
+    @classmethod
+    def _fit(cls, value: str) -> str:
+        from .target import FIT_HELP, fit_spec  # checked here: a bad draw.fit fails when the profile loads
+
+        try:
+            return fit_spec(value)
+        except UsageError:
+            raise PydanticCustomError("fit", f"is not a fit. {FIT_HELP}") from None
 
 
 class PluginChoice(_Strict):

@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
 from . import __version__, render
@@ -74,8 +74,18 @@ class Settings(BaseModel):
     dt: float = _q("control period", "s", gt=0, allow_inf_nan=False)
     coefficients: int = _q("K, Fourier coefficients per axis", "1", ge=1, le=MAX_COEFFICIENTS)
     seed: int = _q("random seed (the start direction)", "1", ge=0, le=MAX_SEED)
+    fit: str = _q("how the image fitted the canvas: contain, cover or crop:x0,y0,x1,y1 (fractions of the "
+                  "image's width and height from its top-left corner); contain in a run written before "
+                  "this key", "-", "contain")
     controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
                                            default_factory=dict)
+
+    @field_validator("fit")
+    @classmethod
+    def _fit(cls, value: str) -> str:
+        from .target import fit_spec
+
+        return fit_spec(value)
 
     @model_validator(mode="after")
     def _steps(self) -> "Settings":
@@ -496,6 +506,7 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "canvas": {"width": size[0], "height": size[1]},
         "pen_width": job.pen_width,
         "seed": settings.seed,
+        "fit": settings.fit,
         "metric_final": metric_final,
         "metric_uniform": basis.metric(basis.phi_k(np.ones_like(target.density)), phik),
         "likeness": likeness(xy_u, target.density, size),

@@ -3,6 +3,13 @@
 Image files (PNG, JPEG, BMP, TIFF; 8/16-bit; grey, RGB or RGBA), text rendered with a
 Hershey font, and the built-in samples all end as a grey image I in [0, 1]; the target is
 φ ∝ 1 − I after an optional contrast step, normalised so ∫ φ = 1 over the canvas.
+
+An image file is read upright: its EXIF orientation (a phone photo stored sideways, or
+mirrored: tags 2–8) is applied, as a photo viewer shows it. How the image fits the canvas is
+a *fit* (:func:`parse_fit`): ``contain`` (the default: the whole image inside the canvas,
+white paper around), ``cover`` (the canvas filled, the overflow cropped, centred) or
+``crop:x0,y0,x1,y1`` (that box of the image, in fractions of its width and height from its
+top-left corner, contained in the canvas).
 """
 from __future__ import annotations
 
@@ -16,38 +23,64 @@ import numpy as np
 from .basis import Basis
 from .errors import InputError, UsageError, param
 
-__all__ = ["Target", "load_image", "render_text", "load_sample", "sample_names", "CONTRASTS"]
+__all__ = ["Target", "load_image", "render_text", "load_sample", "sample_names", "CONTRASTS", "FITS",
+           "FIT_HELP", "parse_fit", "fit_spec", "fit_box"]
 
 # A decoded image larger than this is read at a reduced scale, so memory stays bounded.
 MAX_FULL_PIXELS = 40_000_000
 # Working resolution of the target grid along the canvas width.
 TARGET_WIDTH_PX = 512
 CONTRASTS = ("auto", "none", "clahe")
+# How an image fits the canvas (see the module docstring and parse_fit).
+FITS = ("contain", "cover", "crop:x0,y0,x1,y1")
+FIT_HELP = ("Valid fits: contain, cover, crop:x0,y0,x1,y1 (a box in fractions of the image's width and "
+             "height from its top-left corner, 0 <= x0 < x1 <= 1, 0 <= y0 < y1 <= 1)")
+
+# EXIF orientation tag → the numpy transform that makes the stored pixels upright (the same
+# as Pillow's ImageOps.exif_transpose: 2 mirror, 3 rotate 180°, 4 flip, 5 transpose,
+# 6 rotate 90° clockwise, 7 transverse, 8 rotate 90° counter-clockwise).
+_ORIENT = {
+    2: lambda a: a[:, ::-1],
+    3: lambda a: a[::-1, ::-1],
+    4: lambda a: a[::-1],
+    5: lambda a: np.swapaxes(a, 0, 1),
+    6: lambda a: np.rot90(a, -1),
+    7: lambda a: np.rot90(a, 2).swapaxes(0, 1),
+    8: lambda a: np.rot90(a, 1),
+}
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    """Width and height from the file header, without decoding the pixels."""
+def _image_header(path: Path) -> tuple[int, int, int]:
+    """Width and height as stored, and the EXIF orientation (1 = upright, 2–8; 1 when the
+    file has none or an invalid one), from the file header without decoding the pixels."""
     from PIL import Image, UnidentifiedImageError
 
     Image.MAX_IMAGE_PIXELS = None  # only the header is read here
     try:
         with Image.open(path) as im:
-            return im.size
+            try:
+                orientation = int(im.getexif().get(0x0112, 1))
+            except Exception:  # a broken EXIF block: draw the pixels as stored
+                orientation = 1
+            return im.size[0], im.size[1], orientation if orientation in _ORIENT else 1
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
         raise InputError(f"{path}: not a readable image ({type(exc).__name__}: {exc})") from None
 
 
 def load_image(path: str | Path) -> np.ndarray:
-    """A grey image in [0, 1] (float, row 0 at the top); alpha is composited on white."""
+    """A grey image in [0, 1] (float, row 0 at the top), upright (EXIF orientation applied);
+    alpha is composited on white."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such image file")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: the file is empty (0 bytes)")
-    w, h = _image_size(path)
+    w, h, orientation = _image_header(path)
+    # OpenCV is told to ignore the orientation (IMREAD_UNCHANGED always does): it is applied
+    # below from the header Pillow read, the same way for every format and size.
     if w * h > MAX_FULL_PIXELS:
         # Let the decoder shrink the image (JPEG decodes at the reduced scale directly).
-        img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+        img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
     else:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
@@ -60,6 +93,8 @@ def load_image(path: str | Path) -> np.ndarray:
             g = g[..., :3] * a + (1.0 - a)
         g = cv2.cvtColor(g[..., :3], cv2.COLOR_BGR2GRAY) if g.shape[2] >= 3 else g[..., 0]
     g = np.clip(np.nan_to_num(g, nan=1.0), 0.0, 1.0)
+    if orientation != 1:
+        g = np.ascontiguousarray(_ORIENT[orientation](g))
     max_side = 2048
     if max(g.shape) > max_side:
         f = max_side / max(g.shape)
@@ -140,6 +175,61 @@ def adjust_contrast(grey: np.ndarray, mode: str = "auto") -> np.ndarray:
     return np.clip((g - black) / (white - black), 0.0, 1.0)
 
 
+def parse_fit(spec: str) -> tuple[str, tuple[float, float, float, float] | None]:
+    """``(mode, box)`` of a fit: ``("contain", None)``, ``("cover", None)`` or
+    ``("crop", (x0, y0, x1, y1))``. A bad value is a one-line UsageError naming the value
+    and the valid fits."""
+    text = str(spec).strip()
+    if text in ("contain", "cover"):
+        return text, None
+    head, sep, rest = text.partition(":")
+    if head.strip() != "crop":
+        raise UsageError(f"{param('fit')}: {text!r} is not a fit. {FIT_HELP}")
+    parts = rest.split(",") if sep else []
+    try:
+        box = tuple(float(v) for v in parts)
+    except ValueError:
+        box = ()
+    if len(box) != 4 or not all(np.isfinite(box)):
+        raise UsageError(f"{param('fit')}: {text!r} is not a crop box; expected crop:x0,y0,x1,y1 with four "
+                         f"numbers. {FIT_HELP}")
+    x0, y0, x1, y1 = box
+    if not (0 <= x0 < x1 <= 1 and 0 <= y0 < y1 <= 1):
+        raise UsageError(f"{param('fit')}: {text!r} is not a box inside the image. {FIT_HELP}")
+    return "crop", (x0, y0, x1, y1)
+
+
+def fit_spec(spec: str) -> str:
+    """The fit as it is recorded (summary.json's ``fit``): checked, without spaces, numbers
+    as ``%g``."""
+    mode, box = parse_fit(spec)
+    return mode if box is None else "crop:" + ",".join(f"{v:g}" for v in box)
+
+
+def fit_box(shape: tuple[int, int], size: tuple[float, float], fit: str = "contain") -> tuple[int, int, int, int]:
+    """The part of an image of ``shape`` (rows, columns) that ``fit`` draws on a canvas of
+    ``size`` (Lx, Ly): ``(r0, r1, c0, c1)``, rows r0:r1 and columns c0:c1 (at least one
+    each). ``contain`` draws all of it; ``cover`` the centred part with the canvas's aspect
+    ratio; ``crop`` its box."""
+    h, w = int(shape[0]), int(shape[1])
+    mode, box = parse_fit(fit)
+    if mode == "contain":
+        return 0, h, 0, w
+    if mode == "cover":
+        aspect = size[0] / size[1]
+        if w / h > aspect:  # wider than the canvas: crop the sides
+            cw = min(w, max(1, round(h * aspect)))
+            c0 = (w - cw) // 2
+            return 0, h, c0, c0 + cw
+        ch = min(h, max(1, round(w / aspect)))
+        r0 = (h - ch) // 2
+        return r0, r0 + ch, 0, w
+    x0, y0, x1, y1 = box  # type: ignore[misc]
+    c0, r0 = min(w - 1, int(np.floor(x0 * w))), min(h - 1, int(np.floor(y0 * h)))
+    c1, r1 = max(c0 + 1, int(np.ceil(x1 * w))), max(r0 + 1, int(np.ceil(y1 * h)))
+    return r0, min(h, r1), c0, min(w, c1)
+
+
 @dataclass
 class Target:
     """The density the controller sees, on a pixel grid covering the whole canvas.
@@ -154,13 +244,19 @@ class Target:
 
     @classmethod
     def from_grey(cls, grey: np.ndarray, size: tuple[float, float], source: str,
-                  contrast: str = "auto", width_px: int = TARGET_WIDTH_PX) -> "Target":
-        g = adjust_contrast(grey, contrast)
+                  contrast: str = "auto", width_px: int = TARGET_WIDTH_PX, fit: str = "contain") -> "Target":
+        """The target of a grey image: the part ``fit`` selects (:func:`fit_box`), its
+        contrast step (judged on that part), fitted inside the canvas keeping its aspect
+        ratio, centred, white paper around."""
+        r0, r1, c0, c1 = fit_box(np.shape(grey), size, fit)
+        g = adjust_contrast(np.asarray(grey)[r0:r1, c0:c1], contrast)
         W = int(width_px)
         H = max(1, round(W * size[1] / size[0]))
         # Fit inside the canvas keeping the aspect ratio, centred; the rest is white paper.
         f = min(W / g.shape[1], H / g.shape[0])
         w, h = max(1, round(g.shape[1] * f)), max(1, round(g.shape[0] * f))
+        if parse_fit(fit)[0] == "cover":  # the part has the canvas's aspect to a pixel: fill it all
+            w, h = W, H
         interp = cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC
         fitted = np.clip(cv2.resize(g, (w, h), interpolation=interp), 0.0, 1.0)
         canvas = np.ones((H, W))
