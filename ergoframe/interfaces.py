@@ -16,6 +16,8 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from .basis import Basis
 from .errors import PlanningError, ProfileError
+from .kernels import mirror
+from .linalg import discretise
 from .registry import PLUGIN_API_VERSION
 
 __all__ = ["NoParams", "Plugin", "Dynamics", "Problem", "Plan", "Controller", "Execution", "Job", "Backend"]
@@ -134,24 +136,28 @@ class Dynamics(Plugin):
         return J
 
     def step(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-        """One step with u held constant (classic RK4; linear models may override)."""
+        """One step with u held constant: classic RK4 (models may override with an exact
+        step). For a linear model RK4 is the map ``discrete_model(dt)`` returns."""
         k1 = self.f(x, u)
         k2 = self.f(x + 0.5 * dt * k1, u)
         k3 = self.f(x + 0.5 * dt * k2, u)
         k4 = self.f(x + dt * k3, u)
         return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
+    def discrete_model(self, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(Ad, Bd) with step(x, u, dt) = Ad x + Bd u for a linear model, else None: what the
+        compiled controller paths predict with (RK4's map; exact for pure integrators)."""
+        lin = self.linear_model()
+        return None if lin is None else discretise(lin[0], lin[1], dt, order=4)
+
     def reflect(self, x: np.ndarray, size: tuple[float, float]) -> np.ndarray:
         """Mirror the pen back inside the canvas (never clamp: the cosine basis has zero
         normal gradient at the border, so a clamped pen sticks there)."""
         x = np.array(x, dtype=float)
         for axis in (0, 1):
-            i, L = self.pen_index[axis], size[axis]
-            flips = 0
-            while x[i] < 0.0 or x[i] > L:
-                x[i] = -x[i] if x[i] < 0.0 else 2 * L - x[i]
-                flips += 1
-            if flips % 2 and self.pen_velocity_index is not None:
+            i = self.pen_index[axis]
+            x[i], flipped = mirror(float(x[i]), 0.0, float(size[axis]))
+            if flipped and self.pen_velocity_index is not None:
                 j = self.pen_velocity_index[axis]
                 x[j] = -x[j]
         return x

@@ -1,19 +1,280 @@
-"""Compiled helpers for controller plugins that evaluate the cosine basis in a loop."""
+"""Compiled kernels of the ergodic metric, shared by every controller plugin.
+
+Conventions as in :mod:`ergoframe.basis`: F_k(p) = cos(kx wx p_x) cos(ky wy p_y) / h_k on the
+canvas [0, Lx] × [0, Ly], coefficients indexed [kx, ky]. A point's *trig rows* are cos(k w1 p)
+and sin(k w1 p) for every k < K along each axis, from one cos/sin per axis by the Chebyshev
+recurrence; everything below works on them, never on per-coefficient trigonometry.
+
+Rounding. The controllers' figures (``ergoframe reproduce``) are reproduced bit for bit, and a
+chaotic pen path amplifies any change in the order of floating-point operations, so each kernel
+keeps the arithmetic its callers had and states its fastmath flags: a numba function without
+them inherits the flags of whichever caller compiles it first, which made the rounding depend
+on which controller ran first after a cache was cleared. The recurrence therefore comes in two
+flavours that differ in the last bit: :func:`chebyshev`, contracted (one fused multiply-add per
+step; what CFEC and PTO were tuned with), and :func:`chebyshev_plain` (what E-iSAC was).
+"""
+from __future__ import annotations
+
 import math
+from typing import NamedTuple
 
 import numba
+import numpy as np
 
-__all__ = ["chebyshev"]
+__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "chebyshev", "chebyshev_plain",
+           "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient",
+           "accumulate_field", "barrier", "mirror", "reflect_pen"]
+
+FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
+_kernel = numba.njit(cache=True, fastmath=False)
+_fast_kernel = numba.njit(cache=True, fastmath=FAST)
+MAX_MIRRORS = 16  # beyond this many widths outside, reflection folds in one step
 
 
-@numba.njit(cache=True)
-def chebyshev(theta, K, c, s):
-    """cos(kθ) into c and sin(kθ) into s for k < K, from one cos/sin by the recurrence
-    cos((k+1)θ) = 2 cos θ cos kθ − cos((k−1)θ) (likewise sin): no per-coefficient trig."""
-    c1, s1 = math.cos(theta), math.sin(theta)
+# -- argument groups ----------------------------------------------------------------------
+class BasisArrays(NamedTuple):
+    """A :class:`~ergoframe.basis.Basis` as the kernels take it."""
+
+    lam: np.ndarray  # Λ_k, (K, K)
+    inv_h: np.ndarray  # 1 / h_k, (K, K)
+    wx: np.ndarray  # angular frequency per axis, k π / L, (K,)
+    wy: np.ndarray
+    w1x: float  # wx[1] (0 for K = 1): the recurrence's angle per metre
+    w1y: float
+
+    @classmethod
+    def of(cls, basis) -> "BasisArrays":
+        K = basis.K
+        return cls(basis.lam, 1.0 / basis.h, basis.wx, basis.wy,
+                   float(basis.wx[1]) if K > 1 else 0.0, float(basis.wy[1]) if K > 1 else 0.0)
+
+
+class FeedbackTerms(NamedTuple):
+    """What the CFEC field needs besides the pen: the target and the basis weights."""
+
+    phik: np.ndarray  # φ_k, (K, K)
+    lam_h: np.ndarray  # Λ_k / h_k
+    inv_h: np.ndarray  # 1 / h_k
+    wx: np.ndarray
+    wy: np.ndarray
+
+
+class Trig(NamedTuple):
+    """Trig rows of one point (each (K,)), or of several points (each (H, K))."""
+
+    cx: np.ndarray
+    sx: np.ndarray
+    cy: np.ndarray
+    sy: np.ndarray
+
+    @classmethod
+    def empty(cls, K: int, rows: int | None = None) -> "Trig":
+        shape = K if rows is None else (rows, K)
+        return cls(np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape))
+
+
+class Border(NamedTuple):
+    """The canvas and the barrier zone along its border, metres."""
+
+    Lx: float
+    Ly: float
+    mx: float  # zone width along the left and right borders
+    my: float  # along the bottom and top
+
+
+# -- trig rows ------------------------------------------------------------------------------
+@numba.njit(inline="always")
+def _recurrence(c1, s1, K, c, s):
+    # cos((k+1)θ) = 2 cos θ cos kθ − cos((k−1)θ), likewise sin; compiled with the caller's flags
     c[0], s[0] = 1.0, 0.0
     if K > 1:
         c[1], s[1] = c1, s1
     for k in range(2, K):
         c[k] = 2.0 * c1 * c[k - 1] - c[k - 2]
         s[k] = 2.0 * c1 * s[k - 1] - s[k - 2]
+
+
+@_fast_kernel
+def chebyshev(theta, K, c, s):
+    """cos(kθ) into c and sin(kθ) into s for k < K (contracted flavour)."""
+    _recurrence(math.cos(theta), math.sin(theta), K, c, s)
+
+
+@_kernel
+def chebyshev_plain(theta, K, c, s):
+    """:func:`chebyshev` without contraction (E-iSAC's flavour)."""
+    _recurrence(math.cos(theta), math.sin(theta), K, c, s)
+
+
+@_kernel
+def trig_rows(P, w1x, w1y, T):
+    """Trig rows (plain flavour) of each pen point P[j] into row j of the tables T."""
+    K = T.cx.shape[1]
+    for j in range(P.shape[0]):
+        chebyshev_plain(w1x * P[j, 0], K, T.cx[j], T.sx[j])
+        chebyshev_plain(w1y * P[j, 1], K, T.cy[j], T.sy[j])
+
+
+# -- F_k, c_k, ε ----------------------------------------------------------------------------
+@_kernel
+def add_outer(S, cx, cy):
+    """S[a, b] += cx[a]·cy[b]: one point's F_k·h_k (normalise the sum afterwards)."""
+    K = S.shape[0]
+    for a in range(K):
+        ca = cx[a]
+        for b in range(K):
+            S[a, b] += ca * cy[b]
+
+
+@_kernel
+def add_F(S, cx, cy, inv_h):
+    """S += F_k of one point, normalised as it is added."""
+    K = S.shape[0]
+    for a in range(K):
+        for b in range(K):
+            S[a, b] += cx[a] * cy[b] * inv_h[a, b]
+
+
+@_kernel
+def sum_F(T, n, inv_h, S):
+    """S = Σ_j F_k(p_j) over the first n rows of the trig tables T."""
+    S[:, :] = 0.0
+    for j in range(n):
+        add_outer(S, T.cx[j], T.cy[j])
+    K = S.shape[0]
+    for a in range(K):
+        for b in range(K):
+            S[a, b] *= inv_h[a, b]
+
+
+@_kernel
+def epsilon(S1, S2, n, phik, lam):
+    """ε = Σ Λ_k (c_k − φ_k)² with c_k = (S1 + S2) / n, two sums of F_k over n samples."""
+    K = phik.shape[0]
+    eps = 0.0
+    for a in range(K):
+        for b in range(K):
+            d = (S1[a, b] + S2[a, b]) / n - phik[a, b]
+            eps += lam[a, b] * d * d
+    return eps
+
+
+# -- gradients and the feedback field ---------------------------------------------------------
+@_kernel
+def field_gradient(W, cx, sx, cy, sy, wx, wy, col):
+    """(∂/∂x, ∂/∂y) of Σ_k W_k F_k(p)·h_k at one point, from its trig rows; ``col`` (K,) is
+    scratch. With W_k ∝ Λ_k (c_k − φ_k) / h_k this is ∇ε w.r.t. the pen sample."""
+    K = W.shape[0]
+    gx = 0.0
+    col[:] = 0.0
+    for a in range(K):
+        row = 0.0
+        ca = cx[a]
+        for b in range(K):
+            row += W[a, b] * cy[b]
+            col[b] += ca * W[a, b]
+        gx -= wx[a] * sx[a] * row
+    gy = 0.0
+    for b in range(K):
+        gy -= wy[b] * sy[b] * col[b]
+    return gx, gy
+
+
+@_fast_kernel
+def accumulate_field(acc, t, dt, c, pt, syw):
+    """acc += F_k(p)·dt (∫ F_k along the path so far) and the CFEC feedback field
+    B = Σ_k Λ_k S_k ∇F_k(p), S_k = acc_k − t φ_k, at the point with trig rows ``pt``
+    (FeedbackTerms ``c``; ``syw`` (K,) scratch). One fused pass over the coefficients."""
+    K = c.phik.shape[0]
+    for b in range(K):
+        syw[b] = pt.sy[b] * c.wy[b]
+    bx = 0.0
+    by = 0.0
+    for a in range(K):
+        ca = pt.cx[a]
+        gx = 0.0
+        gy = 0.0
+        for b in range(K):
+            acc[a, b] += ca * pt.cy[b] * c.inv_h[a, b] * dt
+            s = (acc[a, b] - t * c.phik[a, b]) * c.lam_h[a, b]
+            gx += s * pt.cy[b]
+            gy += s * syw[b]
+        bx -= gx * pt.sx[a] * c.wx[a]
+        by -= gy * ca
+    return bx, by
+
+
+# -- the border -------------------------------------------------------------------------------
+@_kernel
+def barrier(P, border, weight, G, with_grad):
+    """Σ_j w (d_j / margin)² over pen points P (N, 2), d_j the depth into the border zone;
+    adds its gradient to G (N, 2) when ``with_grad``."""
+    total = 0.0
+    for j in range(P.shape[0]):
+        for axis in range(2):
+            p = P[j, axis]
+            L = border.Lx if axis == 0 else border.Ly
+            m = border.mx if axis == 0 else border.my
+            d = 0.0
+            sign = 0.0
+            if p < m:
+                d = m - p
+                sign = -1.0
+            elif p > L - m:
+                d = p - (L - m)
+                sign = 1.0
+            if d > 0.0:
+                total += weight * (d / m) ** 2
+                if with_grad:
+                    G[j, axis] += sign * 2.0 * weight * d / (m * m)
+    return total
+
+
+@_kernel
+def _fold(p, lo, hi, odd):
+    # far outside: the mirror images repeat every 2 (hi − lo); fold once with fmod
+    W = hi - lo
+    if not W > 0.0:
+        return lo, odd
+    q = np.fmod(p - lo, 2.0 * W)
+    if q < 0.0:
+        q += 2.0 * W
+    if q > W:
+        q = 2.0 * W - q
+        odd = not odd
+    return min(max(lo + q, lo), hi), odd
+
+
+@_kernel
+def mirror(p, lo, hi):
+    """p mirrored into [lo, hi] at its bounds, and whether that took an odd number of mirrors
+    (a velocity along the axis then changes sign). Never a clamp: the cosine basis has zero
+    normal gradient at the border, so a clamped pen sticks there. Non-finite p is returned as
+    is; one far outside (a diverging prediction, 1e308) folds in one step, so this always ends."""
+    if not math.isfinite(p):
+        return p, False
+    flips = 0
+    while p < lo or p > hi:
+        if flips == MAX_MIRRORS:
+            return _fold(p, lo, hi, flips % 2 == 1)
+        p = 2.0 * lo - p if p < lo else 2.0 * hi - p
+        flips += 1
+    return p, flips % 2 == 1
+
+
+@_kernel
+def reflect_pen(x, ip, iv, Lx, Ly, sign):
+    """``Dynamics.reflect`` for pen indices ip and pen-velocity indices iv (iv[0] < 0: none),
+    in place. ``sign`` gets the diagonal of the map's Jacobian (−1 where a coordinate was
+    mirrored): an adjoint must see the mirror, or past the border it pushes the pen the wrong
+    way and the pen slides along the edge."""
+    sign[:] = 1.0
+    for axis in range(2):
+        i = ip[axis]
+        p, odd = mirror(x[i], 0.0, Lx if axis == 0 else Ly)
+        x[i] = p
+        if odd:
+            sign[i] = -1.0
+            if iv[0] >= 0:
+                x[iv[axis]] = -x[iv[axis]]
+                sign[iv[axis]] = -1.0

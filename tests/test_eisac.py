@@ -8,6 +8,7 @@ from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.errors import PlanningError, ProfileError
 from ergoframe.interfaces import Dynamics, Problem
+from ergoframe.kernels import BasisArrays, Border
 from ergoframe.target import Target, render_text
 from ergoframe_plugins.controllers import _eisac_kernels as kern
 from ergoframe_plugins.controllers.eisac import EISAC
@@ -225,30 +226,38 @@ def test_bad_parameters_are_one_line_profile_errors(params, match):
     assert "\n" not in str(info.value)
 
 
+def _cost_terms(basis, phik, iv, vref=0.3, wv=1.0):
+    """The cost data of the kernels' tests: Q 1000, barrier 0.004 m at weight 1."""
+    return kern.Cost(BasisArrays.of(basis), phik, 1000.0, Border(*SIZE, 0.004, 0.004), 1.0,
+                     np.asarray(iv, dtype=np.int64), vref, wv)
+
+
 def test_adjoint_is_the_exact_gradient(phik_N):
     """V[j] = ∂J/∂u_j / dt by finite differences, including a reflection at the border."""
     dyn = builtin("double_integrator")
     basis = Basis(8, SIZE)
     phik = phik_N.phi_k(basis)
     dt, H, n, K = 0.002, 40, 4, basis.K
-    Ad, Bd = EISAC._discretise(*dyn.linear_model(), dt)
+    Ad, Bd = dyn.discrete_model(dt)
     rng = np.random.default_rng(1)
     x0 = np.array([0.003, 0.06, -0.5, -0.2])  # heading into the left border
     U = rng.normal(size=(H, 2)) * 20
     S_past = 500 * basis.F(np.array([[0.09, 0.1], [0.05, 0.06]])).sum(0)
     ip, iv = np.array([0, 1]), np.array([2, 3])
-    work = [np.empty((H, K)) for _ in range(4)] + [np.empty((K, K)), np.empty((K, K)), np.empty(K)]
+    model = kern.LinearModel.build(Ad, Bd, Ad, Bd, dt, ip, iv, SIZE, -1.0, False, 0.3, BasisArrays.of(basis),
+                                   phik)
+    c = _cost_terms(basis, phik, iv)
+    work = kern.Work.empty(H, K)
     G, GV, V, Fl = np.empty((H, 2)), np.empty((H, 2)), np.empty((H, 2)), np.empty((H, n))
 
     def cost(U, grad=False):
-        X, P = np.empty((H + 1, n)), np.empty((H, 2))
-        kern._simulate(x0, U, Ad, Bd, ip, iv, *SIZE, X, P, Fl)
-        J = kern.horizon_cost_grad(P, 1, S_past, 1000, phik, basis.lam, 1 / basis.h, basis.wx, basis.wy,
-                                   1000.0, *SIZE, 0.004, 0.004, 1.0, *work, G)
+        X, P, Ureal = np.empty((H + 1, n)), np.empty((H, 2)), np.empty((H, 2))
+        kern.predict_linear(model, x0, U, np.ones(H, dtype=np.int64), X, P, Fl, Ureal)
+        J = kern.horizon_cost_grad(P, 1, S_past, 1000, c, work, G)
         qn = 1000.0 / (1000 + H)
-        J += qn * kern.speed_cost(X, iv, 0.3, 1.0, GV, True)
+        J += qn * kern.speed_cost(X, c, GV, True)
         if grad:
-            kern._adjoint(G, GV * qn, Fl, Ad, Bd, ip, iv, dt, V)
+            kern.adjoint_linear(G, GV * qn, Fl, Ad, Bd, ip, iv, dt, V)
         return J
 
     cost(U, grad=True)
@@ -339,7 +348,8 @@ def test_the_python_path_adjoint_carries_a_heading_mirror(phik_N):
     x0 = np.array([0.006, 0.1, np.pi * 0.9])  # heading into the left border
     U = np.tile([0.8, 0.3], (H, 1))
     S_past = 500 * basis.F(np.array([[0.09, 0.1], [0.05, 0.06]])).sum(0)
-    work = [np.empty((H, K)) for _ in range(4)] + [np.empty((K, K)), np.empty((K, K)), np.empty(K)]
+    c = _cost_terms(basis, phik, [-1, -1])
+    work = kern.Work.empty(H, K)
     G = np.empty((H, 2))
 
     def cost(U, flips=None):
@@ -350,8 +360,7 @@ def test_the_python_path_adjoint_carries_a_heading_mirror(phik_N):
             if not (0 <= raw[0] <= SIZE[0] and 0 <= raw[1] <= SIZE[1]):
                 Fl[j] = EISAC.reflection_jacobian_diagonal(dyn, raw, SIZE) if flips is None else flips
         X = np.array(X)
-        J = kern.horizon_cost_grad(np.ascontiguousarray(X[1:, :2]), 1, S_past, 1000, phik, basis.lam,
-                                   1 / basis.h, basis.wx, basis.wy, 1000.0, *SIZE, 0.004, 0.004, 1.0, *work, G)
+        J = kern.horizon_cost_grad(np.ascontiguousarray(X[1:, :2]), 1, S_past, 1000, c, work, G)
         LX = np.zeros((H, n))
         LX[:, :2] = G
         A = np.array([dyn.dfdx(X[j], U[j]) for j in range(H)])

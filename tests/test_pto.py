@@ -10,6 +10,7 @@ from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.errors import PlanningError, ProfileError
 from ergoframe.interfaces import Dynamics, Problem
+from ergoframe.linalg import discretise
 from ergoframe.target import Target, render_text
 from ergoframe_plugins.controllers import _pto_kernels as kn
 from ergoframe_plugins.controllers.pto import PTO
@@ -127,7 +128,7 @@ def test_riccati_sweep_solves_the_lq_problem_exactly():
 
 def test_zoh_matches_the_integrators_exact_steps():
     dyn = DoubleIntegrator()
-    Ad, Bd = kn.zoh(*dyn.linear_model(), 0.01)
+    Ad, Bd = discretise(*dyn.linear_model(), 0.01)
     x, u = np.array([0.05, 0.07, 0.3, -0.2]), np.array([2.0, -1.0])
     np.testing.assert_allclose(Ad @ x + Bd @ u, dyn.step(x, u, 0.01), rtol=1e-13, atol=1e-15)
 

@@ -1,6 +1,8 @@
-"""Numerical pieces of the PTO controller: the ergodic cost on a sampled path, the discrete
-LQ (Riccati) sweep, the projection rollout for linear models, and the exact zero-order-hold
-discretisation.
+"""Numerical pieces of the PTO controller: the ergodic cost on a sampled path (samples and
+the midpoints between them), the discrete LQ (Riccati) sweep, the projection rollout for
+linear models and the greedy sweep of the initial trajectory. The basis trigonometry, ∇ε,
+the Cholesky solve and the affine step come from the core (:mod:`ergoframe.kernels`,
+:mod:`ergoframe.linalg`).
 
 The numba kernels use explicit loops on purpose: numba's ``np.dot`` and ``np.linalg`` need
 SciPy, which ergoframe does not depend on. The systems are small (n ≤ ~10, m ≤ ~4).
@@ -8,11 +10,13 @@ SciPy, which ergoframe does not depend on. The systems are small (n ≤ ~10, m �
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from ergoframe.kernels import chebyshev
+from ergoframe.kernels import add_outer, chebyshev, field_gradient, mirror
+from ergoframe.linalg import affine, cho_solve, cholesky
 
 
 # -- ergodic cost ---------------------------------------------------------------------------
@@ -36,10 +40,7 @@ def _ck(pen, M, w1x, w1y, ihx, ihy):
         px, py = _point(pen, j, n)
         chebyshev(w1x * px, K, cx, sx)
         chebyshev(w1y * py, K, cy, sy)
-        for a in range(K):
-            ca = cx[a]
-            for b in range(K):
-                acc[a, b] += ca * cy[b]
+        add_outer(acc, cx, cy)
     for a in range(K):
         for b in range(K):
             acc[a, b] *= ihx[a] * ihy[b] / M
@@ -53,23 +54,12 @@ def _grad(pen, M, Wh, w1x, w1y, wx, wy):
     K = wx.shape[0]
     n = pen.shape[0]
     g = np.zeros((n, 2))
-    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
+    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K); col = np.empty(K)
     for j in range(M):
         px, py = _point(pen, j, n)
         chebyshev(w1x * px, K, cx, sx)
         chebyshev(w1y * py, K, cy, sy)
-        gx = 0.0
-        gy = 0.0
-        for a in range(K):
-            row = 0.0
-            for b in range(K):
-                row += Wh[a, b] * cy[b]
-            gx -= wx[a] * sx[a] * row
-        for b in range(K):
-            col = 0.0
-            for a in range(K):
-                col += Wh[a, b] * cx[a]
-            gy -= wy[b] * sy[b] * col
+        gx, gy = field_gradient(Wh, cx, sx, cy, sy, wx, wy, col)
         if j < n:
             g[j, 0] += gx
             g[j, 1] += gy
@@ -101,7 +91,7 @@ class ErgodicTerm:
     def value(self, pen: np.ndarray) -> tuple[float, np.ndarray]:
         pen = np.ascontiguousarray(pen, dtype=float)
         ck = _ck(pen, self._M(pen), self.w1[0], self.w1[1], self.ihx, self.ihy)
-        return float(np.sum(self.basis.lam * (ck - self.phik) ** 2)), ck
+        return self.basis.metric(ck, self.phik), ck
 
     def value_grad(self, pen: np.ndarray) -> tuple[float, np.ndarray]:
         """ε and ∂ε/∂p_i, shape (N + 1, 2)."""
@@ -112,73 +102,10 @@ class ErgodicTerm:
         diff = ck - self.phik
         Wh = (2.0 / M) * b.lam * diff * np.outer(self.ihx, self.ihy)
         g = _grad(pen, M, Wh, self.w1[0], self.w1[1], b.wx, b.wy)
-        return float(np.sum(b.lam * diff**2)), g
-
-
-# -- discretisation ---------------------------------------------------------------------------
-def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series (small matrices)."""
-    M = np.asarray(M, dtype=float)
-    norm = np.linalg.norm(M, 1)
-    s = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    X = M / 2.0**s
-    E = np.eye(len(M))
-    term = np.eye(len(M))
-    for j in range(1, 20):
-        term = term @ X / j
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
-
-
-def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact discretisation of ẋ = Ax + Bu with u held over each step."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A * dt
-    M[:n, n:] = B * dt
-    E = expm(M)
-    return E[:n, :n].copy(), E[:n, n:].copy()
-
-
-def linearise_step(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Second-order discretisation of a local linearisation (nonlinear models, per step)."""
-    Ad = np.eye(len(A)) + dt * A + 0.5 * dt * dt * (A @ A)
-    Bd = dt * B + 0.5 * dt * dt * (A @ B)
-    return Ad, Bd
+        return b.metric(ck, self.phik), g
 
 
 # -- LQ descent direction -----------------------------------------------------------------------
-@numba.njit(cache=True)
-def _chol_solve(S, rhs, m, ncol):
-    """Solve S X = rhs in place of rhs (S symmetric positive definite, m × m)."""
-    L = np.zeros((m, m))
-    for i in range(m):
-        for j in range(i + 1):
-            s = S[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if s <= 0.0:
-                    return False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    for c in range(ncol):
-        for i in range(m):
-            s = rhs[i, c]
-            for k in range(i):
-                s -= L[i, k] * rhs[k, c]
-            rhs[i, c] = s / L[i, i]
-        for i in range(m - 1, -1, -1):
-            s = rhs[i, c]
-            for k in range(i + 1, m):
-                s -= L[k, i] * rhs[k, c]
-            rhs[i, c] = s / L[i, i]
-    return True
-
-
 @numba.njit(cache=True)
 def riccati(A, B, Q, R, a, b, Kg, kf):
     """Backward sweep of min Σ_{i<N} (a_iᵀz_i + b_iᵀv_i + ½z_iᵀQz_i + ½v_iᵀRv_i)
@@ -201,6 +128,7 @@ def riccati(A, B, Q, R, a, b, Kg, kf):
     PB = np.empty((n, m))
     S = np.empty((m, m))
     rhs = np.empty((m, n + 1))
+    Lf = np.empty((m, m))
     Pn = np.empty((n, n))
     rn = np.empty(n)
     for i in range(N - 1, -1, -1):
@@ -233,8 +161,9 @@ def riccati(A, B, Q, R, a, b, Kg, kf):
                 s += Bi[k, p] * r[k]
             rhs[p, n] = s
         G = rhs[:, :n].copy()
-        if not _chol_solve(S, rhs, m, n + 1):
+        if not cholesky(S, Lf):
             return i
+        cho_solve(Lf, rhs)
         for p in range(m):
             for q in range(n):
                 Kg[i, p, q] = rhs[p, q]
@@ -291,12 +220,7 @@ def descent(A, B, Kg, kf, a, b, z, v):
             dj += b[i, p] * s
         for p in range(n):
             dj += a[i, p] * z[i, p]
-            s = 0.0
-            for q in range(n):
-                s += Ai[p, q] * z[i, q]
-            for q in range(m):
-                s += Bi[p, q] * v[i, q]
-            z[i + 1, p] = s
+        affine(Ai, Bi, z[i], v[i], z[i + 1])
     for p in range(n):
         dj += a[N, p] * z[N, p]
     return dj
@@ -319,29 +243,37 @@ def project_linear(Ad, Bd, x0, alpha, mu, Kg, x, u):
             for q in range(n):
                 s += Kg[i, p, q] * (alpha[i, q] - x[i, q])
             u[i, p] = s
-        bad = False
+        affine(Ad, Bd, x[i], u[i], x[i + 1])
         for p in range(n):
-            s = 0.0
-            for q in range(n):
-                s += Ad[p, q] * x[i, q]
-            for q in range(m):
-                s += Bd[p, q] * u[i, q]
-            x[i + 1, p] = s
-            if not math.isfinite(s):
-                bad = True
-        if bad:
-            return i + 1
+            if not math.isfinite(x[i + 1, p]):
+                return i + 1
     return -1
 
 
 # -- initial sweep --------------------------------------------------------------------------------
+class SweepTerms(NamedTuple):
+    """The target and the basis as the greedy sweep takes them."""
+
+    phik: np.ndarray
+    lam: np.ndarray
+    wx: np.ndarray
+    wy: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+
+
 @numba.njit(cache=True)
-def greedy_sweep(p0, N, dt, speed, lo_x, hi_x, lo_y, hi_y, phik, lam, wx, wy, hx, hy, kick, lead):
+def greedy_sweep(p0, N, dt, speed, lo, hi, c, kick, lead):
     """A first-order greedy ergodic sweep at constant speed (the CFEC feedback law
     ṗ = −speed · B/|B|, B = Σ Λ_k S_k ∇F_k), mirrored inside [lo, hi], after ``lead`` steps
     along the seeded direction ``kick``. Only a reference for PTO's initial trajectory,
-    shape (N + 1, 2)."""
-    K = phik.shape[0]
+    shape (N + 1, 2).
+
+    Not the core's CFEC field on purpose: this evaluates the basis per coefficient and sums
+    per coefficient, and PTO's published figures start from exactly this path. The sweep is
+    chaotic, so the core field (same law, other rounding) changes PTO's final ε by 2–14 %
+    on the reproduce grid."""
+    K = c.phik.shape[0]
     out = np.empty((N + 1, 2))
     acc = np.zeros((K, K))
     cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
@@ -352,18 +284,18 @@ def greedy_sweep(p0, N, dt, speed, lo_x, hi_x, lo_y, hi_y, phik, lam, wx, wy, hx
         if i == N:
             break
         for k in range(K):
-            cx[k] = math.cos(wx[k] * px); sx[k] = math.sin(wx[k] * px)
-            cy[k] = math.cos(wy[k] * py); sy[k] = math.sin(wy[k] * py)
+            cx[k] = math.cos(c.wx[k] * px); sx[k] = math.sin(c.wx[k] * px)
+            cy[k] = math.cos(c.wy[k] * py); sy[k] = math.sin(c.wy[k] * py)
         t = (i + 1) * dt
         bx = 0.0
         by = 0.0
         for a in range(K):
             for b in range(K):
-                f = cx[a] * cy[b] / (hx[a] * hy[b])
+                f = cx[a] * cy[b] / (c.hx[a] * c.hy[b])
                 acc[a, b] += f * dt
-                s = lam[a, b] * (acc[a, b] - t * phik[a, b]) / (hx[a] * hy[b])
-                bx -= s * wx[a] * sx[a] * cy[b]
-                by -= s * cx[a] * wy[b] * sy[b]
+                s = c.lam[a, b] * (acc[a, b] - t * c.phik[a, b]) / (c.hx[a] * c.hy[b])
+                bx -= s * c.wx[a] * sx[a] * cy[b]
+                by -= s * cx[a] * c.wy[b] * sy[b]
         nb = math.sqrt(bx * bx + by * by)
         if nb > 1e-300 and i >= lead:
             px -= speed * dt * bx / nb
@@ -371,8 +303,6 @@ def greedy_sweep(p0, N, dt, speed, lo_x, hi_x, lo_y, hi_y, phik, lam, wx, wy, hx
         else:
             px += speed * dt * kick[0]
             py += speed * dt * kick[1]
-        while px < lo_x or px > hi_x:
-            px = 2 * lo_x - px if px < lo_x else 2 * hi_x - px
-        while py < lo_y or py > hi_y:
-            py = 2 * lo_y - py if py < lo_y else 2 * hi_y - py
+        px = mirror(px, lo[0], hi[0])[0]
+        py = mirror(py, lo[1], hi[1])[0]
     return out

@@ -9,6 +9,7 @@ k come from one cos/sin by the Chebyshev recurrence.
 from __future__ import annotations
 
 import math
+from typing import ClassVar, NamedTuple
 
 import numba
 import numpy as np
@@ -16,57 +17,41 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
-from ergoframe.kernels import chebyshev
+from ergoframe.kernels import FAST, FeedbackTerms, Trig, accumulate_field, chebyshev, mirror
 
 CHUNKS = 50  # progress granularity
 
 
-@numba.njit(cache=True)
-def _reflect(p, v, L):
-    if not math.isfinite(p):
-        return p, v
-    while p < 0.0 or p > L:
-        if p < 0.0:
-            p = -p
-        else:
-            p = 2.0 * L - p
-        v = -v
-    return p, v
+class Law(NamedTuple):
+    """The feedback law's constants."""
+
+    order: int  # 1: ṗ = u, 2: p̈ = u
+    u_max: float
+    gain: float  # second order: a fixed velocity gain c (0: c = |B| / pen_speed)
+    pen_speed: float
+    kick: np.ndarray  # the seeded direction of the first step
 
 
-# reassociation lets LLVM vectorise the sums; NaN/inf semantics stay (the finite check needs them)
-@numba.njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
-def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
-              u_max, damping, cruise, kick, xs, us):
-    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place.
-    Returns -1, or the first step whose feedback is not finite (the plan stops there)."""
-    K = phik.shape[0]
-    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K); syw = np.empty(K)
+@numba.njit(cache=True, fastmath=FAST)
+def _cfec_run(law, terms, Lx, Ly, dt, state, acc, i0, i1, out):
+    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place,
+    ``out`` = (xs, us) filled. Returns -1, or the first step whose feedback is not finite (the
+    plan stops there)."""
+    xs, us = out
+    K = terms.phik.shape[0]
+    pt = Trig(np.empty(K), np.empty(K), np.empty(K), np.empty(K))
+    syw = np.empty(K)
     px, py, vx, vy = state[0], state[1], state[2], state[3]
     for i in range(i0, i1):
         xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
-        chebyshev(wx[1] * px if K > 1 else 0.0, K, cx, sx)
-        chebyshev(wy[1] * py if K > 1 else 0.0, K, cy, sy)
+        chebyshev(terms.wx[1] * px if K > 1 else 0.0, K, pt.cx, pt.sx)
+        chebyshev(terms.wy[1] * py if K > 1 else 0.0, K, pt.cy, pt.sy)
         t = (i + 1) * dt
-        for b in range(K):
-            syw[b] = sy[b] * wy[b]
-        bx = 0.0
-        by = 0.0
-        for a in range(K):
-            ca = cx[a]
-            gx = 0.0
-            gy = 0.0
-            for b in range(K):
-                acc[a, b] += ca * cy[b] * inv_h[a, b] * dt
-                s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
-                gx += s * cy[b]
-                gy += s * syw[b]
-            bx -= gx * sx[a] * wx[a]
-            by -= gy * ca
-        if order == 2:
-            # c v + B; with no fixed damping, c = |B| / cruise makes this u ∝ −(v − v_d) with
-            # v_d = −cruise·B/|B|: track the first-order direction at the cruise speed.
-            c = damping if damping > 0.0 else math.sqrt(bx * bx + by * by) / cruise
+        bx, by = accumulate_field(acc, t, dt, terms, pt, syw)
+        if law.order == 2:
+            # c v + B; with no fixed gain, c = |B| / pen_speed makes this u ∝ −(v − v_d) with
+            # v_d = −pen_speed·B/|B|: track the first-order direction at the pen speed.
+            c = law.gain if law.gain > 0.0 else math.sqrt(bx * bx + by * by) / law.pen_speed
             bx += c * vx
             by += c * vy
         nb = math.sqrt(bx * bx + by * by)
@@ -74,13 +59,13 @@ def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
             state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
             return i
         if i > 0 and nb > 1e-300:
-            ux = -u_max * bx / nb
-            uy = -u_max * by / nb
+            ux = -law.u_max * bx / nb
+            uy = -law.u_max * by / nb
         else:  # one sample says nothing yet: the first step goes in a seeded direction
-            ux = u_max * kick[0]
-            uy = u_max * kick[1]
+            ux = law.u_max * law.kick[0]
+            uy = law.u_max * law.kick[1]
         us[i, 0] = ux; us[i, 1] = uy
-        if order == 1:
+        if law.order == 1:
             px += ux * dt
             py += uy * dt
         else:
@@ -88,8 +73,10 @@ def _cfec_run(order, state, acc, i0, i1, dt, Lx, Ly, phik, lam_h, inv_h, wx, wy,
             py += vy * dt + 0.5 * uy * dt * dt
             vx += ux * dt
             vy += uy * dt
-        px, vx = _reflect(px, vx, Lx)
-        py, vy = _reflect(py, vy, Ly)
+        px, flip = mirror(px, 0.0, Lx)
+        vx = -vx if flip else vx
+        py, flip = mirror(py, 0.0, Ly)
+        vy = -vy if flip else vy
     state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
     return -1
 
@@ -130,12 +117,12 @@ class CFEC(Controller):
         angle = np.random.default_rng(problem.seed).uniform(0, 2 * np.pi)
         kick = np.array([np.cos(angle), np.sin(angle)])
         inv_h = 1.0 / basis.h
-        lam_h = basis.lam * inv_h
+        terms = FeedbackTerms(np.ascontiguousarray(problem.phik, dtype=float), basis.lam * inv_h, inv_h,
+                              basis.wx, basis.wy)
+        law = Law(order, float(dynamics.u_max), self.params.damping, self.params.cruise_speed, kick)
         bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
-            bad = _cfec_run(order, state, acc, i0, i1, problem.dt, Lx, Ly, problem.phik, lam_h,
-                            inv_h, basis.wx, basis.wy, float(dynamics.u_max), self.params.damping,
-                            self.params.cruise_speed, kick, xs, us)
+            bad = _cfec_run(law, terms, Lx, Ly, problem.dt, state, acc, i0, i1, (xs, us))
             if bad >= 0:
                 raise PlanningError(f"cfec: the feedback became non-finite at step {bad} "
                                     f"(t = {bad * problem.dt:.3f} s); check the target and the parameters")

@@ -47,10 +47,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from ergoframe.errors import PlanningError, ProfileError
 from ergoframe.interfaces import Controller, Dynamics, Plan
+from ergoframe.kernels import BasisArrays, Border
 
 from . import _eisac_kernels as kern
+from ._eisac_loop import Carry, PythonModel, Search, run_periods
 
-CHUNKS = 50  # progress granularity (linear path)
+CHUNKS = 50  # progress granularity
 # Defaults for a pen three or more integrations away from the control (a pen on a spring):
 # its response lags, so the prediction must look further with coarser, longer actions and a
 # firmer speed limit. Measured on the canvas portrait: ε(60 s) 0.015 with these, 1.9 (no
@@ -209,8 +211,9 @@ class EISAC(Controller):
 
     @staticmethod
     def _fast_path(dynamics: Dynamics, p=None):
-        """(A, B) for linear models whose pen map, reflection and saturation are the interface
-        defaults (the compiled loop re-implements those), else None."""
+        """(Ad, Bd) of ``dynamics.step`` over dt for linear models whose pen map, reflection
+        and saturation are the interface defaults (the compiled model re-implements those),
+        else None."""
         if p is not None and p.default_control is not None:
             return None
         lin = dynamics.linear_model()
@@ -219,19 +222,6 @@ class EISAC(Controller):
         if lin is None or any(getattr(cls, a) is not getattr(Dynamics, a) for a in defaults):
             return None
         return lin
-
-    @staticmethod
-    def _discretise(A, B, dt):
-        """x⁺ = Ad x + Bd u equal to one RK4 step with u held (exact for the integrators)."""
-        n = A.shape[0]
-        Ad = np.eye(n)
-        Bd = np.zeros_like(B, dtype=float)
-        term = np.eye(n)
-        for k in range(1, 5):  # term = (dt A)^(k-1) / (k-1)!
-            Bd = Bd + term @ B * (dt / k)
-            term = term @ A * (dt / k)
-            Ad = Ad + term
-        return Ad, Bd
 
     def plan(self, problem, dynamics, progress=None):
         p = self.settings_for(dynamics)
@@ -257,7 +247,6 @@ class EISAC(Controller):
         us = np.zeros((N + 1, m))
         xs[0] = x0
         phik = np.ascontiguousarray(problem.phik, dtype=float)
-        inv_h = 1.0 / basis.h
         S_past = basis.F(dynamics.pen(x0)[None])[0].copy()
         # The seed picks the initial nominal: a gentle push (a tenth of the limit) in a random
         # direction; the first actions take over from it within a horizon.
@@ -273,51 +262,48 @@ class EISAC(Controller):
             kick = np.asarray(dynamics.saturate(fill + kick), dtype=float)
         else:
             fill = np.zeros(m)
-        common_fill = fill
-        sched = np.tile(kick, (H, 1))
+        vref = p.speed_limit if p.speed_limit is not None else SPEED_DIAGONALS * float(np.hypot(Lx, Ly))
+        arrays = BasisArrays.of(basis)
+        cost = kern.Cost(arrays, phik, p.Q, Border(Lx, Ly, p.barrier_margin * Lx, p.barrier_margin * Ly),
+                         p.barrier_weight, iv, vref, p.speed_weight)
+        feedback = p.nominal == "descent"
+        search = Search(N, w, S_steps, H, W, p.actions, L, p.backtrack, p.max_backtracks, p.nominal == "zero",
+                        feedback, p.R, p.gamma, u_lim, fill)
         stats = np.zeros(4)
-        common = dict(w=w, S_steps=S_steps, H=H, W=W, L=L, dt=dt, Lx=Lx, Ly=Ly,
-                      mx=p.barrier_margin * Lx, my=p.barrier_margin * Ly, u_lim=u_lim,
-                      vref=p.speed_limit if p.speed_limit is not None
-                      else SPEED_DIAGONALS * float(np.hypot(Lx, Ly)))
+        mask = np.ones(H, dtype=np.int64)  # the seeded kick is the first horizon's nominal
+        carry = Carry(x0.copy(), S_past, np.tile(kick, (H, 1)), mask, stats, xs, us)
 
         lin = self._fast_path(dynamics, p)
-        if p.nominal == "descent" and (lin is None or self.relative_degree(dynamics) not in (1, 2)
-                                       or u_lim <= 0 or m != 2):
+        if feedback and (lin is None or self.relative_degree(dynamics) not in (1, 2) or u_lim <= 0 or m != 2):
             raise ProfileError(f"eisac: nominal 'descent' needs a pen driven directly through "
                                f"its velocity or acceleration by a bounded 2-D control (e.g. "
                                f"single_integrator, double_integrator); '{dynamics.name}' is not; "
                                f"use nominal 'previous' or 'zero'")
         if lin is not None:
-            Ad, Bd = self._discretise(np.asarray(lin[0], float), np.asarray(lin[1], float), dt)
+            Ad, Bd = dynamics.discrete_model(dt)
             Adp, Bdp = np.eye(n), np.zeros_like(Bd)
             for _ in range(w):  # w executed steps with the control held
                 Adp, Bdp = Ad @ Adp, Ad @ Bdp + Bd
-            state = x0.copy()
-            feedback = p.nominal == "descent"
-            mask = np.ones(H, dtype=np.int64)  # the seeded kick is the first horizon's nominal
-            periods = np.arange(0, N, S_steps * w)
-            bounds = periods[np.linspace(0, len(periods), CHUNKS + 1).astype(int)[:-1]]
-            bounds = np.unique(np.append(bounds, N))
-            for i0, i1 in zip(bounds[:-1], bounds[1:]):
-                status, step = kern.run_linear(
-                    state, S_past, sched, int(i0), int(i1), N, S_steps, H, W, p.actions, L,
-                    p.backtrack, p.max_backtracks, p.nominal == "zero", Ad, Bd, Adp, Bdp, w,
-                    ip, iv, dt, Lx, Ly, common["mx"], common["my"], p.barrier_weight,
-                    common["vref"], p.speed_weight, phik, basis.lam, inv_h, basis.wx,
-                    basis.wy, p.Q, p.R, p.gamma, u_lim, xs, us, stats, feedback, mask,
-                    common["vref"])
-                if status == kern.COST_NONFINITE:
-                    self._nonfinite(step, dt, N, "the predicted cost")
-                if status != kern.OK:
-                    self._nonfinite(step, dt, N)
-                if progress is not None:
-                    progress(float(i1) / N)
+            model = kern.LinearModel.build(Ad, Bd, Adp, Bdp, dt * w, ip, iv, (Lx, Ly), u_lim, feedback, vref,
+                                           arrays, phik)
+            run = run_periods
             path = "compiled (linear model)"
         else:
-            self._run_python(p, problem, dynamics, xs, us, S_past, sched, stats, progress,
-                             dict(common, fill=common_fill))
+            model = PythonModel(dynamics, basis, basis.size, dt, w, H, u_lim, self.input_scale(dynamics),
+                                self.reflection_jacobian_diagonal, lambda step: self._nonfinite(step, dt, N))
+            run = run_periods.py_func
             path = "python (nonlinear model)"
+        periods = np.arange(0, N, S_steps * w)
+        bounds = periods[np.linspace(0, len(periods), CHUNKS + 1).astype(int)[:-1]]
+        bounds = np.unique(np.append(bounds, N))
+        for i0, i1 in zip(bounds[:-1], bounds[1:]):
+            status, step = run(model, cost, search, carry, int(i0), int(i1))
+            if status == kern.COST_NONFINITE:
+                self._nonfinite(step, dt, N, "the predicted cost")
+            if status != kern.OK:
+                self._nonfinite(step, dt, N)
+            if progress is not None:
+                progress(float(i1) / N)
         us[N] = us[N - 1] if N > 0 else us[N]
         pen = np.ascontiguousarray(dynamics.pen(xs), dtype=float)
         info = {
@@ -359,127 +345,3 @@ class EISAC(Controller):
             span = max(hi, lo)
             D[i] = span if np.isfinite(span) and span < big else 1.0
         return D
-
-    def _run_python(self, p, problem, dyn, xs, us, S_past, sched, stats, progress, c):
-        """The same algorithm with the dynamics called from Python (any control-affine model)."""
-        basis = problem.basis
-        N, dt, H, S_steps, W, L0 = problem.steps, problem.dt, c["H"], c["S_steps"], c["W"], c["L"]
-        w = c["w"]
-        dp = w * dt
-        n, m, K = dyn.n, dyn.m, basis.K
-        size = basis.size
-        phik = np.ascontiguousarray(problem.phik, dtype=float)
-        inv_h = 1.0 / basis.h
-        w1x = basis.wx[1] if K > 1 else 0.0
-        w1y = basis.wy[1] if K > 1 else 0.0
-        CX, SX, CY, SY = (np.empty((H, K)) for _ in range(4))
-        S, M, col = np.empty((K, K)), np.empty((K, K)), np.empty(K)
-        G, V, Ustar, dJ = np.empty((H, 2)), np.empty((H, m)), np.empty((H, m)), np.empty(H)
-        A_seq, B_seq, LX = np.empty((H, n, n)), np.empty((H, n, m)), np.empty((H, n))
-        default_jac = type(dyn).pen_jacobian is Dynamics.pen_jacobian
-        # Limits other than the ball |u| ≤ u_max: u* unsaturated, then the model's saturate.
-        own_limits = type(dyn).saturate is not Dynamics.saturate
-        curve_lim = -1.0 if own_limits else c["u_lim"]
-        D = self.input_scale(dyn)
-        Dsafe = np.where(D > 0, D, 1.0)
-        ip = list(dyn.pen_index)
-        iv = np.array(dyn.pen_velocity_index if dyn.pen_velocity_index is not None
-                      else (-1, -1), dtype=np.int64)
-        vref = c["vref"]
-        GV = np.zeros((H, 2))
-        args = (phik, basis.lam, inv_h)
-        barrier_args = (size[0], size[1], c["mx"], c["my"], p.barrier_weight)
-
-        Fl = np.ones((H, n))
-
-        def simulate(x, U, i):
-            X = np.empty((H + 1, n))
-            X[0] = x
-            Fl[:] = 1.0
-            for j in range(H):
-                raw = dyn.step(X[j], U[j], dp)
-                X[j + 1] = dyn.reflect(raw, size)
-                if not np.isfinite(X[j + 1]).all():
-                    self._nonfinite(i + w * (j + 1), dt, N)
-                if any(not 0.0 <= raw[ip[axis]] <= size[axis] for axis in (0, 1)):
-                    Fl[j] = self.reflection_jacobian_diagonal(dyn, raw, size)  # the adjoint must see it
-            return X, np.ascontiguousarray(dyn.pen(X[1:]), dtype=float)
-
-        x = xs[0].copy()
-        i = 0
-        next_report = 0.0
-        while i < N:
-            n_past = i + 1
-            if p.nominal == "zero":
-                sched[:] = c["fill"]
-            for _ in range(p.actions):
-                X, P = simulate(x, sched, i)
-                J0 = kern.horizon_cost_grad(P, w, S_past, n_past, *args, basis.wx, basis.wy, p.Q,
-                                            *barrier_args, CX, SX, CY, SY, S, M, col, G)
-                qn = p.Q * w / (n_past + w * H)
-                J0 += qn * kern.speed_cost(X, iv, vref, p.speed_weight, GV, True)
-                if not np.isfinite(J0):
-                    self._nonfinite(i, dt, N, "the predicted cost")
-                for j in range(H):
-                    A_seq[j] = dyn.dfdx(X[j], sched[j])
-                    B_seq[j] = dyn.dfdu(X[j], sched[j])
-                    if default_jac:
-                        LX[j] = 0.0
-                        LX[j, ip] = G[j]
-                    else:
-                        LX[j] = dyn.pen_jacobian(X[j + 1]).T @ G[j]
-                    if iv[0] >= 0:
-                        LX[j, iv] += qn * GV[j]
-                kern.adjoint_tv(LX, A_seq, B_seq, Fl, dp, V)
-                # The action curve in inputs scaled to their limits (identity for a ball).
-                kern.action_curve(V * D, np.where(D > 0, sched / Dsafe, 0.0), p.gamma * J0,
-                                  p.R, curve_lim / D.max() if curve_lim > 0 else curve_lim,
-                                  Ustar, dJ)
-                Ustar *= D
-                if own_limits:
-                    for j in range(H):
-                        Ustar[j] = dyn.saturate(Ustar[j])
-                    dJ[:] = np.einsum("ji,ji->j", V, Ustar - sched)
-                tau = kern.best_time(dJ, W)
-                stats[0] += 1
-                if tau < 0:
-                    break
-                lam_steps, accepted = L0, False
-                for _k in range(p.max_backtracks + 1):
-                    j0 = max(0, tau - lam_steps // 2)
-                    Uc = sched.copy()
-                    Uc[j0:min(H, j0 + lam_steps)] = Ustar[tau]
-                    Xc, Pc = simulate(x, Uc, i)
-                    Jc = kern.horizon_cost(Pc, w, S_past, n_past, *args, w1x, w1y, p.Q,
-                                           *barrier_args, CX, SX, CY, SY, S)
-                    Jc += qn * kern.speed_cost(Xc, iv, vref, p.speed_weight, GV, False)
-                    if Jc < J0:
-                        accepted = True
-                        break
-                    lam_steps = int(lam_steps * p.backtrack)
-                    if lam_steps < 1:
-                        break
-                if not accepted:
-                    break
-                sched[:] = Uc
-                stats[1] += 1
-            steps = S_steps
-            for jj in range(S_steps * w):
-                j = jj // w
-                if i >= N:
-                    break
-                us[i] = sched[j]
-                if c["u_lim"] > 0 and np.linalg.norm(sched[j]) >= c["u_lim"] * (1 - 1e-9):
-                    stats[2] += 1
-                stats[3] += 1
-                x = dyn.reflect(dyn.step(x, sched[j], dt), size)
-                if not np.isfinite(x).all():
-                    self._nonfinite(i + 1, dt, N)
-                i += 1
-                xs[i] = x
-                S_past += basis.F(dyn.pen(x)[None])[0]
-            sched[: H - steps] = sched[steps:].copy()
-            sched[H - steps:] = c["fill"]
-            if progress is not None and i / N >= next_report:
-                progress(i / N)
-                next_report += 1.0 / CHUNKS

@@ -41,6 +41,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Dynamics, Plan
+from ergoframe.kernels import Border, barrier
+from ergoframe.linalg import discretise
 
 from . import _pto_kernels as kn
 
@@ -64,7 +66,7 @@ class _Model:
         lin = dyn.linear_model()
         self.linear = lin is not None
         if self.linear:
-            Ad, Bd = kn.zoh(np.asarray(lin[0], float), np.asarray(lin[1], float), dt)
+            Ad, Bd = discretise(lin[0], lin[1], dt)  # exact zero-order hold
             self.Ad, self.Bd = Ad, Bd
             self.A, self.B = Ad[None].copy(), Bd[None].copy()
         # The default pen map is a fixed selection: its Jacobian is constant.
@@ -103,7 +105,7 @@ class _Model:
             Bi = np.asarray(self.dyn.dfdu(x[i], u[i]), float)
             if not (np.isfinite(Ai).all() and np.isfinite(Bi).all()):
                 raise PlanningError(f"pto: ∂f/∂x or ∂f/∂u is non-finite at {self._where(i, what)}")
-            A[i], B[i] = kn.linearise_step(Ai, Bi, self.dt)
+            A[i], B[i] = discretise(Ai, Bi, self.dt, order=2)
         return A, B
 
     def pen(self, x):
@@ -126,29 +128,28 @@ class _ErgodicCost:
         self.erg = kn.ErgodicTerm(problem.basis, problem.phik, midpoints=True)
         self.q, self.R = params.q, R_abs
         self.wb = params.barrier_weight
-        self.L = np.asarray(problem.size, float)
-        self.d = params.barrier_margin * self.L
+        Lx, Ly = problem.size
+        self.border = Border(Lx, Ly, params.barrier_margin * Lx, params.barrier_margin * Ly)
         self.model = model
         self.dt = problem.dt
 
-    def _barrier(self, p):
-        lo = np.maximum(0.0, self.d - p) / self.d
-        hi = np.maximum(0.0, p - (self.L - self.d)) / self.d
-        val = self.wb * float(np.sum(lo**2 + hi**2)) / len(p)
-        grad = self.wb * 2.0 * (hi - lo) / self.d / len(p)
-        return val, grad
+    def _barrier(self, p, grad):
+        """w_b · mean β(p) and its gradient (zero unless ``grad``)."""
+        p = np.ascontiguousarray(p, dtype=float)
+        g = np.zeros_like(p)
+        return barrier(p, self.border, self.wb / len(p), g, grad), g
 
     def value(self, x, u):
         p = self.model.pen(x)
         eps, _ = self.erg.value(p)
-        bar, _ = self._barrier(p)
+        bar, _ = self._barrier(p, False)
         ctrl = 0.5 * self.R * self.dt * float(np.sum(u * u))
         return self.q * eps + ctrl + bar, {"metric": eps, "control": ctrl, "barrier": bar}
 
     def grad(self, x, u):
         p = self.model.pen(x)
         _, g = self.erg.value_grad(p)
-        _, gb = self._barrier(p)
+        _, gb = self._barrier(p, True)
         a = self.model.pull_back(x, self.q * g + gb)
         return a, self.R * self.dt * u
 
@@ -211,10 +212,9 @@ class PTO(Controller):
             angle = rng.uniform(0, 2 * np.pi)
             # The seed picks the first stroke: a straight lead-in of 5 % of the canvas.
             lead = int(np.ceil(0.05 * min(L) / (pr.init_speed * problem.dt)))
-            ref = kn.greedy_sweep(np.clip(p0, lo, hi), problem.steps, problem.dt, pr.init_speed,
-                                  lo[0], hi[0], lo[1], hi[1], np.ascontiguousarray(problem.phik, float),
-                                  b.lam, b.wx, b.wy, b.hx, b.hy, np.array([np.cos(angle), np.sin(angle)]),
-                                  lead)
+            terms = kn.SweepTerms(np.ascontiguousarray(problem.phik, float), b.lam, b.wx, b.wy, b.hx, b.hy)
+            ref = kn.greedy_sweep(np.clip(p0, lo, hi), problem.steps, problem.dt, pr.init_speed, lo, hi,
+                                  terms, np.array([np.cos(angle), np.sin(angle)]), lead)
             return ref, {"initial": "sweep", "initial_speed": pr.init_speed}
         # A Lissajous figure through the start point that starts at rest (time warp).
         ratio = float(rng.uniform(0.55, 0.85))
