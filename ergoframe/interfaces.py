@@ -156,10 +156,11 @@ class Dynamics(Plugin):
         x = np.array(x, dtype=float)
         for axis in (0, 1):
             i = self.pen_index[axis]
-            x[i], flipped = mirror(float(x[i]), 0.0, float(size[axis]))
-            if flipped and self.pen_velocity_index is not None:
-                j = self.pen_velocity_index[axis]
-                x[j] = -x[j]
+            if not 0.0 <= x[i] <= size[axis]:  # outside (or NaN): the rare case
+                x[i], flipped = mirror(float(x[i]), 0.0, float(size[axis]))
+                if flipped and self.pen_velocity_index is not None:
+                    j = self.pen_velocity_index[axis]
+                    x[j] = -x[j]
         return x
 
 

@@ -21,13 +21,20 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "chebyshev", "chebyshev_plain",
-           "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient",
-           "accumulate_field", "barrier", "mirror", "reflect_pen"]
+__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "chebyshev", "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient",
+           "accumulate_field", "barrier", "mirror", "outside", "reflect_pen"]
 
 FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
 _kernel = numba.njit(cache=True, fastmath=False)
 _fast_kernel = numba.njit(cache=True, fastmath=FAST)
+# Leaf helpers of the inner loops are inlined into their callers (numba IR, one level deep: an
+# inlined function never calls another one). Every array handed to a call costs a reference
+# count in and out, which in these loops costs more than the arithmetic. Inlined code takes
+# the caller's fastmath flags, so only callers without flags use them, except `_recurrence`,
+# which is inlined into one kernel per flavour on purpose.
+_leaf = numba.njit(fastmath=False, inline="always")
+# Small helpers of the inner loops are inlined into their callers (a call would take a reference
+# to every array argument); only plain callers use them, so the flags stay plain.
 MAX_MIRRORS = 16  # beyond this many widths outside, reflection folds in one step
 
 
@@ -60,7 +67,7 @@ class FeedbackTerms(NamedTuple):
 
 
 class Trig(NamedTuple):
-    """Trig rows of one point (each (K,)), or of several points (each (H, K))."""
+    """Trig tables: row j holds cos/sin(k w1 p) of point j along x and y, each (rows, K)."""
 
     cx: np.ndarray
     sx: np.ndarray
@@ -68,9 +75,8 @@ class Trig(NamedTuple):
     sy: np.ndarray
 
     @classmethod
-    def empty(cls, K: int, rows: int | None = None) -> "Trig":
-        shape = K if rows is None else (rows, K)
-        return cls(np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape))
+    def empty(cls, K: int, rows: int = 1) -> "Trig":
+        return cls(*(np.empty((rows, K)) for _ in range(4)))
 
 
 class Border(NamedTuple):
@@ -83,64 +89,65 @@ class Border(NamedTuple):
 
 
 # -- trig rows ------------------------------------------------------------------------------
+# Everything works on rows of 2-D tables (H, K) by index: a row view would take a reference to
+# the table at every point.
 @numba.njit(inline="always")
-def _recurrence(c1, s1, K, c, s):
+def _recurrence(c1, s1, K, C, S, j):
     # cos((k+1)θ) = 2 cos θ cos kθ − cos((k−1)θ), likewise sin; compiled with the caller's flags
-    c[0], s[0] = 1.0, 0.0
+    C[j, 0], S[j, 0] = 1.0, 0.0
     if K > 1:
-        c[1], s[1] = c1, s1
+        C[j, 1], S[j, 1] = c1, s1
     for k in range(2, K):
-        c[k] = 2.0 * c1 * c[k - 1] - c[k - 2]
-        s[k] = 2.0 * c1 * s[k - 1] - s[k - 2]
+        C[j, k] = 2.0 * c1 * C[j, k - 1] - C[j, k - 2]
+        S[j, k] = 2.0 * c1 * S[j, k - 1] - S[j, k - 2]
 
 
 @_fast_kernel
-def chebyshev(theta, K, c, s):
-    """cos(kθ) into c and sin(kθ) into s for k < K (contracted flavour)."""
-    _recurrence(math.cos(theta), math.sin(theta), K, c, s)
-
-
-@_kernel
-def chebyshev_plain(theta, K, c, s):
-    """:func:`chebyshev` without contraction (E-iSAC's flavour)."""
-    _recurrence(math.cos(theta), math.sin(theta), K, c, s)
+def chebyshev(theta, K, C, S, j):
+    """cos(kθ) into C[j] and sin(kθ) into S[j] for k < K (contracted flavour)."""
+    _recurrence(math.cos(theta), math.sin(theta), K, C, S, j)
 
 
 @_kernel
 def trig_rows(P, w1x, w1y, T):
-    """Trig rows (plain flavour) of each pen point P[j] into row j of the tables T."""
-    K = T.cx.shape[1]
+    """Trig rows of each pen point P[j] into row j of the tables T, by the recurrence without
+    contraction (E-iSAC's flavour of :func:`chebyshev`)."""
+    CX, SX, CY, SY = T
+    K = CX.shape[1]
     for j in range(P.shape[0]):
-        chebyshev_plain(w1x * P[j, 0], K, T.cx[j], T.sx[j])
-        chebyshev_plain(w1y * P[j, 1], K, T.cy[j], T.sy[j])
+        tx = w1x * P[j, 0]
+        ty = w1y * P[j, 1]
+        _recurrence(math.cos(tx), math.sin(tx), K, CX, SX, j)
+        _recurrence(math.cos(ty), math.sin(ty), K, CY, SY, j)
 
 
 # -- F_k, c_k, ε ----------------------------------------------------------------------------
-@_kernel
-def add_outer(S, cx, cy):
-    """S[a, b] += cx[a]·cy[b]: one point's F_k·h_k (normalise the sum afterwards)."""
+@_leaf
+def add_outer(S, CX, CY, j):
+    """S[a, b] += CX[j, a]·CY[j, b]: one point's F_k·h_k (normalise the sum afterwards)."""
     K = S.shape[0]
     for a in range(K):
-        ca = cx[a]
+        ca = CX[j, a]
         for b in range(K):
-            S[a, b] += ca * cy[b]
+            S[a, b] += ca * CY[j, b]
 
 
-@_kernel
-def add_F(S, cx, cy, inv_h):
-    """S += F_k of one point, normalised as it is added."""
+@_leaf
+def add_F(S, CX, CY, j, inv_h):
+    """S += F_k of the point in row j, normalised as it is added."""
     K = S.shape[0]
     for a in range(K):
         for b in range(K):
-            S[a, b] += cx[a] * cy[b] * inv_h[a, b]
+            S[a, b] += CX[j, a] * CY[j, b] * inv_h[a, b]
 
 
 @_kernel
 def sum_F(T, n, inv_h, S):
     """S = Σ_j F_k(p_j) over the first n rows of the trig tables T."""
+    CX, _, CY, _ = T
     S[:, :] = 0.0
     for j in range(n):
-        add_outer(S, T.cx[j], T.cy[j])
+        add_outer(S, CX, CY, j)
     K = S.shape[0]
     for a in range(K):
         for b in range(K):
@@ -160,23 +167,23 @@ def epsilon(S1, S2, n, phik, lam):
 
 
 # -- gradients and the feedback field ---------------------------------------------------------
-@_kernel
-def field_gradient(W, cx, sx, cy, sy, wx, wy, col):
-    """(∂/∂x, ∂/∂y) of Σ_k W_k F_k(p)·h_k at one point, from its trig rows; ``col`` (K,) is
+@_leaf
+def field_gradient(W, CX, SX, CY, SY, j, wx, wy, col):
+    """(∂/∂x, ∂/∂y) of Σ_k W_k F_k(p)·h_k at the point with trig rows j; ``col`` (K,) is
     scratch. With W_k ∝ Λ_k (c_k − φ_k) / h_k this is ∇ε w.r.t. the pen sample."""
     K = W.shape[0]
     gx = 0.0
     col[:] = 0.0
     for a in range(K):
         row = 0.0
-        ca = cx[a]
+        ca = CX[j, a]
         for b in range(K):
-            row += W[a, b] * cy[b]
+            row += W[a, b] * CY[j, b]
             col[b] += ca * W[a, b]
-        gx -= wx[a] * sx[a] * row
+        gx -= wx[a] * SX[j, a] * row
     gy = 0.0
     for b in range(K):
-        gy -= wy[b] * sy[b] * col[b]
+        gy -= wy[b] * SY[j, b] * col[b]
     return gx, gy
 
 
@@ -184,22 +191,25 @@ def field_gradient(W, cx, sx, cy, sy, wx, wy, col):
 def accumulate_field(acc, t, dt, c, pt, syw):
     """acc += F_k(p)·dt (∫ F_k along the path so far) and the CFEC feedback field
     B = Σ_k Λ_k S_k ∇F_k(p), S_k = acc_k − t φ_k, at the point with trig rows ``pt``
-    (FeedbackTerms ``c``; ``syw`` (K,) scratch). One fused pass over the coefficients."""
-    K = c.phik.shape[0]
+    (FeedbackTerms ``c``; ``pt`` 1-D rows; ``syw`` (K,) scratch). One fused pass over the
+    coefficients."""
+    phik, lam_h, inv_h, wx, wy = c
+    cx, sx, cy, sy = pt
+    K = phik.shape[0]
     for b in range(K):
-        syw[b] = pt.sy[b] * c.wy[b]
+        syw[b] = sy[b] * wy[b]
     bx = 0.0
     by = 0.0
     for a in range(K):
-        ca = pt.cx[a]
+        ca = cx[a]
         gx = 0.0
         gy = 0.0
         for b in range(K):
-            acc[a, b] += ca * pt.cy[b] * c.inv_h[a, b] * dt
-            s = (acc[a, b] - t * c.phik[a, b]) * c.lam_h[a, b]
-            gx += s * pt.cy[b]
+            acc[a, b] += ca * cy[b] * inv_h[a, b] * dt
+            s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
+            gx += s * cy[b]
             gy += s * syw[b]
-        bx -= gx * pt.sx[a] * c.wx[a]
+        bx -= gx * sx[a] * wx[a]
         by -= gy * ca
     return bx, by
 
@@ -209,12 +219,13 @@ def accumulate_field(acc, t, dt, c, pt, syw):
 def barrier(P, border, weight, G, with_grad):
     """Σ_j w (d_j / margin)² over pen points P (N, 2), d_j the depth into the border zone;
     adds its gradient to G (N, 2) when ``with_grad``."""
+    Lx, Ly, mx, my = border
     total = 0.0
     for j in range(P.shape[0]):
         for axis in range(2):
             p = P[j, axis]
-            L = border.Lx if axis == 0 else border.Ly
-            m = border.mx if axis == 0 else border.my
+            L = Lx if axis == 0 else Ly
+            m = mx if axis == 0 else my
             d = 0.0
             sign = 0.0
             if p < m:
@@ -263,18 +274,26 @@ def mirror(p, lo, hi):
 
 
 @_kernel
-def reflect_pen(x, ip, iv, Lx, Ly, sign):
-    """``Dynamics.reflect`` for pen indices ip and pen-velocity indices iv (iv[0] < 0: none),
-    in place. ``sign`` gets the diagonal of the map's Jacobian (−1 where a coordinate was
-    mirrored): an adjoint must see the mirror, or past the border it pushes the pen the wrong
-    way and the pen slides along the edge."""
-    sign[:] = 1.0
+def reflect_pen(X, j, ip, iv, Lx, Ly, sign, k):
+    """``Dynamics.reflect`` of the state X[j] in place, for pen indices ip and pen-velocity
+    indices iv (iv[0] < 0: none). sign[k] gets the diagonal of the map's Jacobian (−1 where
+    a coordinate was mirrored): an adjoint must see the mirror, or past the border it pushes
+    the pen the wrong way and the pen slides along the edge. Callers test :func:`outside`
+    first: the call is the rare case."""
+    for a in range(sign.shape[1]):
+        sign[k, a] = 1.0
     for axis in range(2):
         i = ip[axis]
-        p, odd = mirror(x[i], 0.0, Lx if axis == 0 else Ly)
-        x[i] = p
+        p, odd = mirror(X[j, i], 0.0, Lx if axis == 0 else Ly)
+        X[j, i] = p
         if odd:
-            sign[i] = -1.0
+            sign[k, i] = -1.0
             if iv[0] >= 0:
-                x[iv[axis]] = -x[iv[axis]]
-                sign[iv[axis]] = -1.0
+                X[j, iv[axis]] = -X[j, iv[axis]]
+                sign[k, iv[axis]] = -1.0
+
+
+@numba.njit(fastmath=False, inline="always")
+def outside(px, py, Lx, Ly):
+    """Whether the pen (px, py) is off the canvas [0, Lx] × [0, Ly]."""
+    return px < 0.0 or px > Lx or py < 0.0 or py > Ly

@@ -71,17 +71,18 @@ def spd_solve(S, b):
 
 
 # -- the linear step ------------------------------------------------------------------------
-@_kernel
-def affine(A, B, x, u, out):
-    """out = A x + B u, each row summed in column order (A's terms, then B's)."""
+@numba.njit(fastmath=False, inline="always")  # inlined into its (flagless) callers
+def affine(A, B, X, j, U, k):
+    """X[j + 1] = A X[j] + B U[k], each row summed in column order (A's terms, then B's).
+    Rows by index: a row view would take a reference to the array at every step."""
     n = A.shape[0]
     for a in range(n):
         s = 0.0
         for b in range(A.shape[1]):
-            s += A[a, b] * x[b]
+            s += A[a, b] * X[j, b]
         for b in range(B.shape[1]):
-            s += B[a, b] * u[b]
-        out[a] = s
+            s += B[a, b] * U[k, b]
+        X[j + 1, a] = s
 
 
 # -- discretisation -------------------------------------------------------------------------

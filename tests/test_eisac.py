@@ -244,20 +244,19 @@ def test_adjoint_is_the_exact_gradient(phik_N):
     U = rng.normal(size=(H, 2)) * 20
     S_past = 500 * basis.F(np.array([[0.09, 0.1], [0.05, 0.06]])).sum(0)
     ip, iv = np.array([0, 1]), np.array([2, 3])
-    model = kern.LinearModel.build(Ad, Bd, Ad, Bd, dt, ip, iv, SIZE, -1.0, False, 0.3, BasisArrays.of(basis),
-                                   phik)
+    step = kern.Step.build(Ad, Bd, ip, iv, SIZE)
     c = _cost_terms(basis, phik, iv)
     work = kern.Work.empty(H, K)
     G, GV, V, Fl = np.empty((H, 2)), np.empty((H, 2)), np.empty((H, 2)), np.empty((H, n))
 
     def cost(U, grad=False):
         X, P, Ureal = np.empty((H + 1, n)), np.empty((H, 2)), np.empty((H, 2))
-        kern.predict_linear(model, x0, U, np.ones(H, dtype=np.int64), X, P, Fl, Ureal)
+        kern.predict_linear(step, x0, U, np.ones(H, dtype=np.int64), None, X, P, Fl, Ureal)
         J = kern.horizon_cost_grad(P, 1, S_past, 1000, c, work, G)
         qn = 1000.0 / (1000 + H)
         J += qn * kern.speed_cost(X, c, GV, True)
         if grad:
-            kern.adjoint_linear(G, GV * qn, Fl, Ad, Bd, ip, iv, dt, V)
+            kern.adjoint_linear(G, GV, qn, Fl, step, dt, V)
         return J
 
     cost(U, grad=True)

@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ergoframe.kernels import (BasisArrays, Border, Trig, add_F, barrier, chebyshev, chebyshev_plain,
-                               epsilon, field_gradient, reflect_pen, sum_F, trig_rows)
+from ergoframe.kernels import (BasisArrays, Border, Trig, _recurrence, add_F, barrier, chebyshev, epsilon,
+                               field_gradient, outside, reflect_pen, sum_F, trig_rows)
 from ergoframe.linalg import affine
 
 _kernel = numba.njit(cache=True, fastmath=False)
@@ -65,7 +65,7 @@ def speed_cost(X, c, GV, with_grad):
     Nothing bounds the speed of a pen driven through acceleration, and the ergodic cost alone
     rewards rushing around; this soft limit keeps the ink where the image is.
     """
-    iv, vref, weight = c.iv, c.vref, c.wv
+    _, _, _, _, _, iv, vref, weight = c
     total = 0.0
     if iv[0] < 0 or vref <= 0.0 or weight <= 0.0:
         if with_grad:
@@ -94,34 +94,38 @@ def speed_cost(X, c, GV, with_grad):
 def horizon_cost(P, w, S_past, n_past, c, ws):
     """J of the predicted pen path P (H, 2) after the memory (S_past, n_past), speed term
     excluded; each predicted sample stands for ``w`` executed ones (the step is w·dt)."""
-    trig_rows(P, c.basis.w1x, c.basis.w1y, ws.T)
-    sum_F(ws.T, P.shape[0], c.basis.inv_h, ws.S)
-    ws.S[:, :] *= w
+    basis, phik, Q, border, wb, _, _, _ = c
+    lam, inv_h, _, _, w1x, w1y = basis
+    T, S, _, _ = ws
+    trig_rows(P, w1x, w1y, T)
+    sum_F(T, P.shape[0], inv_h, S)
+    S *= w
     n = n_past + w * P.shape[0]
-    eps = epsilon(S_past, ws.S, n, c.phik, c.basis.lam)
+    eps = epsilon(S_past, S, n, phik, lam)
     nog = np.empty((1, 2))
-    bsum = barrier(P, c.border, c.wb, nog, False)
-    return c.Q * (eps + w * bsum / n)
+    bsum = barrier(P, border, wb, nog, False)
+    return Q * (eps + w * bsum / n)
 
 
 @_kernel
 def horizon_cost_grad(P, w, S_past, n_past, c, ws, G):
     """:func:`horizon_cost` and G[j] = ∂J/∂p_j."""
     H = P.shape[0]
-    K = c.phik.shape[0]
     J = horizon_cost(P, w, S_past, n_past, c, ws)
+    basis, phik, Q, border, wb, _, _, _ = c
+    lam, inv_h, wx, wy, _, _ = basis
+    T, S, M, col = ws
+    CX, SX, CY, SY = T
+    K = phik.shape[0]
     n = n_past + w * H
-    b = c.basis
-    M = ws.M
-    for i in range(K):
-        for k in range(K):
-            M[i, k] = 2.0 * c.Q * w / n * b.lam[i, k] * ((S_past[i, k] + ws.S[i, k]) / n - c.phik[i, k]) * b.inv_h[i, k]
-    T = ws.T
+    for a in range(K):
+        for b in range(K):
+            M[a, b] = 2.0 * Q * w / n * lam[a, b] * ((S_past[a, b] + S[a, b]) / n - phik[a, b]) * inv_h[a, b]
     for j in range(H):
-        gx, gy = field_gradient(M, T.cx[j], T.sx[j], T.cy[j], T.sy[j], b.wx, b.wy, ws.col)
+        gx, gy = field_gradient(M, CX, SX, CY, SY, j, wx, wy, col)
         G[j, 0] = gx
         G[j, 1] = gy
-    barrier(P, c.border, c.Q * c.wb * w / n, G, True)
+    barrier(P, border, Q * wb * w / n, G, True)
     return J
 
 
@@ -183,31 +187,33 @@ def best_time(dJ, window):
 
 # -- adjoints -----------------------------------------------------------------------------------
 @_kernel
-def adjoint_linear(G, GV, Fl, Ad, Bd, ip, iv, dt, V):
-    """λ_H = l_x(X_H), λ_j = l_x(X_j) + Adᵀ D_j λ_{j+1}; V[j] = Bdᵀ D_j λ_{j+1} / dt (= hᵀρ),
-    D_j = diag(Fl[j]) the reflection after step j."""
+def adjoint_linear(G, GV, qn, Fl, st, dt, V):
+    """λ_H = l_x(X_H), λ_j = l_x(X_j) + Aᵀ D_j λ_{j+1}; V[j] = Bᵀ D_j λ_{j+1} / dt (= hᵀρ),
+    D_j = diag(Fl[j]) the reflection after step j; l_x from the pen gradient G and the speed
+    gradient qn·GV; A, B, ip, iv from the Step ``st``."""
+    A, B, ip, iv, _, _, _, _ = st
     H = G.shape[0]
-    n = Ad.shape[0]
-    m = Bd.shape[1]
+    n = A.shape[0]
+    m = B.shape[1]
     lam = np.zeros(n)
     nxt = np.zeros(n)
     for j in range(H - 1, -1, -1):  # λ of sample j + 1
         for a in range(n):
             s = 0.0
             for b in range(n):
-                s += Ad[b, a] * nxt[b]
+                s += A[b, a] * nxt[b]
             lam[a] = s
         lam[ip[0]] += G[j, 0]
         lam[ip[1]] += G[j, 1]
         if iv[0] >= 0:
-            lam[iv[0]] += GV[j, 0]
-            lam[iv[1]] += GV[j, 1]
+            lam[iv[0]] += GV[j, 0] * qn
+            lam[iv[1]] += GV[j, 1] * qn
         for a in range(n):
             lam[a] *= Fl[j, a]
         for i in range(m):
             s = 0.0
             for a in range(n):
-                s += Bd[a, i] * lam[a]
+                s += B[a, i] * lam[a]
             V[j, i] = s / dt
         nxt[:] = lam
 
@@ -239,105 +245,144 @@ def adjoint_tv(LX, A_seq, B_seq, Fl, dt, V):
 
 
 # -- the linear model -----------------------------------------------------------------------------
-class LinearModel(NamedTuple):
-    """A linear model with the interface's pen map, reflection and saturation, compiled.
+# Small tuples on purpose: every array a call receives costs a reference count in and out, so
+# each kernel takes only the group it needs.
+class Step(NamedTuple):
+    """x⁺ = reflect(A x + B u): one step of a linear model with the interface's pen map."""
 
-    The prediction runs at the prediction step w·dt with (Adp, Bdp), execution at dt with
-    (Ad, Bd). With ``feedback`` the nominal control where no action is scheduled is the
-    descent law on the period's frozen memory field ``Mn``; the rest is scratch.
-    """
-
-    Ad: np.ndarray
-    Bd: np.ndarray
-    Adp: np.ndarray
-    Bdp: np.ndarray
-    dp: float  # the prediction step, s
+    A: np.ndarray
+    B: np.ndarray
     ip: np.ndarray  # pen indices in the state
     iv: np.ndarray  # pen-velocity indices (iv[0] < 0: none)
     Lx: float
     Ly: float
-    u_max: float  # bound on |u| (≤ 0: none)
-    feedback: bool
-    speed: float  # descent: the speed it tracks (the soft speed limit)
+    X2: np.ndarray  # scratch (2, n): a state and its successor
+    sign: np.ndarray  # scratch (1, n)
+
+    @classmethod
+    def build(cls, A, B, ip, iv, size) -> "Step":
+        n = A.shape[0]
+        return cls(A, B, ip, iv, float(size[0]), float(size[1]), np.empty((2, n)), np.empty((1, n)))
+
+
+class Descent(NamedTuple):
+    """The descent nominal: CFEC's law on the frozen memory field of a period."""
+
     basis: BasisArrays
     phik: np.ndarray
-    Mn: np.ndarray  # (K, K)
-    pt: Trig  # trig rows of one point
-    col: np.ndarray  # (K,)
-    u: np.ndarray  # (2,)
-    x1: np.ndarray  # (n,)
-    sign: np.ndarray  # (n,)
+    Mn: np.ndarray  # Λ_k (c_k − φ_k) / h_k of the memory, (K, K)
+    pt: Trig  # scratch trig rows, (1, K)
+    col: np.ndarray  # scratch (K,)
+    speed: float  # the speed it tracks (the soft speed limit)
+    u_max: float
+
+
+class Memory(NamedTuple):
+    """What adding an executed sample to Σ F_k needs."""
+
+    inv_h: np.ndarray
+    w1x: float
+    w1y: float
+    ip: np.ndarray
+    pt: Trig  # scratch trig rows, (1, K)
+
+
+class Forecast(NamedTuple):
+    """What predicting a horizon and its sensitivity need."""
+
+    step: Step  # one prediction step, w·dt
+    dp: float  # the prediction step, s
+    u_max: float  # bound on |u| (≤ 0: none)
+    descent: Descent | None  # the nominal where no action is scheduled (None: the schedule's)
+
+
+class LinearModel(NamedTuple):
+    """A linear model whose pen map, reflection and saturation are the interface defaults,
+    compiled: prediction at the prediction step w·dt, execution at dt. Its parts go to the
+    loop's functions separately (``Carry`` style), so each call is handed few arrays."""
+
+    forecast: Forecast
+    exe: Step  # one executed step, dt
+    memory: Memory
 
     @classmethod
     def build(cls, Ad, Bd, Adp, Bdp, dp, ip, iv, size, u_max, feedback, speed, basis, phik):
-        K, n = basis.lam.shape[0], Ad.shape[0]
-        return cls(Ad, Bd, Adp, Bdp, dp, ip, iv, size[0], size[1], u_max, feedback, speed, basis, phik,
-                   np.empty((K, K)), Trig.empty(K), np.empty(K), np.empty(2), np.empty(n), np.empty(n))
+        K = basis.lam.shape[0]
+        nominal = (Descent(basis, phik, np.empty((K, K)), Trig.empty(K), np.empty(K), speed, u_max)
+                   if feedback else None)
+        return cls(Forecast(Step.build(Adp, Bdp, ip, iv, size), dp, u_max, nominal), Step.build(Ad, Bd, ip, iv, size),
+                   Memory(basis.inv_h, basis.w1x, basis.w1y, ip, Trig.empty(K)))
 
 
 @_kernel
-def memory_field(m, S_past, n_past):
+def memory_field(d, S_past, n_past):
     """Mn = Λ_k (c_k − φ_k) / h_k of the memory: the field the descent nominal follows."""
-    K = m.Mn.shape[0]
-    b = m.basis
-    for i in range(K):
-        for k in range(K):
-            m.Mn[i, k] = b.lam[i, k] * (S_past[i, k] / n_past - m.phik[i, k]) * b.inv_h[i, k]
+    basis, phik, Mn, _, _, _, _ = d
+    lam, inv_h, _, _, _, _ = basis
+    K = Mn.shape[0]
+    for a in range(K):
+        for b in range(K):
+            Mn[a, b] = lam[a, b] * (S_past[a, b] / n_past - phik[a, b]) * inv_h[a, b]
 
 
 @_kernel
-def descent(x, m, u):
-    """The descent nominal: CFEC's law on the frozen memory field g = Σ Mn_k F_k·h_k.
+def descent(d, ip, iv, X, j, U, k):
+    """The descent nominal (Descent ``d``) at the state X[j] into U[k].
 
-    First order u = −u_max ∇g/|∇g|; with the pen velocity in the state, u ∝ −(v − v_d),
-    v_d = −speed ∇g/|∇g| (track the descent direction at the speed limit). A feedback
-    nominal makes the horizon predict what the pen would really do next: an open-loop zero
-    nominal lets a double-integrator pen coast straight for the whole horizon, and the
-    far end of that ray then dominates the sensitivity (see eisac.py).
+    First order u = −u_max ∇g/|∇g| with g = Σ Mn_k F_k·h_k; with the pen velocity in the
+    state, u ∝ −(v − v_d), v_d = −speed ∇g/|∇g| (track the descent direction at the speed
+    limit). A feedback nominal makes the horizon predict what the pen would really do next:
+    an open-loop zero nominal lets a double-integrator pen coast straight for the whole
+    horizon, and the far end of that ray then dominates the sensitivity (see eisac.py).
     """
-    K = m.Mn.shape[0]
-    b, pt, ip, iv = m.basis, m.pt, m.ip, m.iv
-    chebyshev(b.w1x * x[ip[0]], K, pt.cx, pt.sx)
-    chebyshev(b.w1y * x[ip[1]], K, pt.cy, pt.sy)
-    bx, by = field_gradient(m.Mn, pt.cx, pt.sx, pt.cy, pt.sy, b.wx, b.wy, m.col)
+    basis, _, Mn, pt, col, speed, u_max = d
+    _, _, wx, wy, w1x, w1y = basis
+    cx, sx, cy, sy = pt
+    K = Mn.shape[0]
+    chebyshev(w1x * X[j, ip[0]], K, cx, sx, 0)
+    chebyshev(w1y * X[j, ip[1]], K, cy, sy, 0)
+    bx, by = field_gradient(Mn, cx, sx, cy, sy, 0, wx, wy, col)
     nb = math.sqrt(bx * bx + by * by)
     if not nb > 1e-300:
-        u[0] = 0.0
-        u[1] = 0.0
+        U[k, 0] = 0.0
+        U[k, 1] = 0.0
         return
     if iv[0] >= 0:
-        zx = x[iv[0]] + m.speed * bx / nb
-        zy = x[iv[1]] + m.speed * by / nb
+        zx = X[j, iv[0]] + speed * bx / nb
+        zy = X[j, iv[1]] + speed * by / nb
     else:
         zx = bx
         zy = by
     nz = math.sqrt(zx * zx + zy * zy)
     if not nz > 1e-300:
-        u[0] = 0.0
-        u[1] = 0.0
+        U[k, 0] = 0.0
+        U[k, 1] = 0.0
         return
-    u[0] = -m.u_max * zx / nz
-    u[1] = -m.u_max * zy / nz
+    U[k, 0] = -u_max * zx / nz
+    U[k, 1] = -u_max * zy / nz
 
 
 @_kernel
-def predict_linear(m, x0, U, mask, X, P, Fl, Ureal):
-    """X[0] = x0, X[j+1] = Adp X[j] + Bdp u_j reflected; u_j = U[j], or the descent nominal
-    where ``mask`` is 0 (feedback models); the controls used go to Ureal. P[j] = pen(X[j+1]),
-    Fl[j] the reflection's Jacobian diagonal. Returns the first row of X that is not finite
-    (−1: none)."""
-    X[0, :] = x0
+def predict_linear(st, x0, U, mask, d, X, P, Fl, Ureal):
+    """X[0] = x0, X[j+1] = reflect(A X[j] + B u_j) with Step ``st``; u_j = U[j], or the
+    descent nominal ``d`` (a Descent, or None) where ``mask`` is 0; the controls used go to
+    Ureal. P[j] = pen(X[j+1]), Fl[j] the reflection's Jacobian diagonal. Returns the first
+    row of X that is not finite (−1: none)."""
+    A, B, ip, iv, Lx, Ly, _, _ = st
+    for a in range(x0.shape[0]):
+        X[0, a] = x0[a]
+    Fl[:, :] = 1.0
     for j in range(U.shape[0]):
-        if m.feedback and not mask[j]:
-            descent(X[j], m, m.u)
-            Ureal[j, 0] = m.u[0]
-            Ureal[j, 1] = m.u[1]
+        if d is not None and not mask[j]:
+            descent(d, ip, iv, X, j, Ureal, j)
         else:
-            Ureal[j, :] = U[j]
-        affine(m.Adp, m.Bdp, X[j], Ureal[j], X[j + 1])
-        reflect_pen(X[j + 1], m.ip, m.iv, m.Lx, m.Ly, Fl[j])
-        P[j, 0] = X[j + 1, m.ip[0]]
-        P[j, 1] = X[j + 1, m.ip[1]]
+            for b in range(U.shape[1]):
+                Ureal[j, b] = U[j, b]
+        affine(A, B, X, j, Ureal, j)
+        if outside(X[j + 1, ip[0]], X[j + 1, ip[1]], Lx, Ly):
+            reflect_pen(X, j + 1, ip, iv, Lx, Ly, Fl, j)
+        P[j, 0] = X[j + 1, ip[0]]
+        P[j, 1] = X[j + 1, ip[1]]
     for j in range(X.shape[0]):
         for a in range(X.shape[1]):
             if not math.isfinite(X[j, a]):
@@ -346,22 +391,31 @@ def predict_linear(m, x0, U, mask, X, P, Fl, Ureal):
 
 
 @_kernel
-def advance_linear(m, x, u):
-    """One executed step dt in place, reflected; False if the state is no longer finite."""
-    affine(m.Ad, m.Bd, x, u, m.x1)
-    reflect_pen(m.x1, m.ip, m.iv, m.Lx, m.Ly, m.sign)
-    x[:] = m.x1
+def advance_linear(st, x, U, k):
+    """One step (Step ``st``) of the control U[k] from x, in place; False if the state is no
+    longer finite."""
+    A, B, ip, iv, Lx, Ly, X2, sign = st
     for a in range(x.shape[0]):
+        X2[0, a] = x[a]
+    affine(A, B, X2, 0, U, k)
+    if outside(X2[1, ip[0]], X2[1, ip[1]], Lx, Ly):
+        reflect_pen(X2, 1, ip, iv, Lx, Ly, sign, 0)
+    for a in range(x.shape[0]):
+        x[a] = X2[1, a]
         if not math.isfinite(x[a]):
             return False
     return True
 
 
 @_kernel
-def remember_linear(m, S_past, x):
-    """S_past += F_k(pen(x)): an executed sample joins the memory."""
+def remember_linear(mem, S_past, x):
+    """S_past += F_k(pen(x)): an executed sample joins the memory (trig rows as
+    :func:`~ergoframe.kernels.trig_rows` makes them)."""
+    inv_h, w1x, w1y, ip, pt = mem
+    CX, SX, CY, SY = pt
     K = S_past.shape[0]
-    b, pt = m.basis, m.pt
-    chebyshev_plain(b.w1x * x[m.ip[0]], K, pt.cx, pt.sx)
-    chebyshev_plain(b.w1y * x[m.ip[1]], K, pt.cy, pt.sy)
-    add_F(S_past, pt.cx, pt.cy, b.inv_h)
+    tx = w1x * x[ip[0]]
+    ty = w1y * x[ip[1]]
+    _recurrence(math.cos(tx), math.sin(tx), K, CX, SX, 0)
+    _recurrence(math.cos(ty), math.sin(ty), K, CY, SY, 0)
+    add_F(S_past, CX, CY, 0, inv_h)

@@ -58,95 +58,117 @@ class Carry(NamedTuple):
 
 
 # -- what differs between models ----------------------------------------------------------
-def _is_linear(model) -> bool:
-    return isinstance(model, types.NamedTuple) and model.instance_class is kern.LinearModel
+# A model comes in three parts (forecast, execution, memory): for the compiled model each is a
+# small group of arrays, because a call takes a reference to every array it is handed; a
+# PythonModel is all three itself.
+def parts(model):
+    """(forecast, execution, memory) of a model."""
+    return model, model, model
 
 
-def predict(model, i, x0, U, mask, X, P, Fl, Ureal):
+def predict(f, i, x0, U, mask, X, P, Fl, Ureal):
     """Predict the horizon from x0 under U (see ``predict_linear``); the first row of X that
     is not finite, or −1. ``i`` is the current step (for a model that reports it itself)."""
-    return model.predict(i, x0, U, mask, X, P, Fl, Ureal)
+    return f.predict(i, x0, U, mask, X, P, Fl, Ureal)
 
 
-def sensitivity(model, X, U, G, GV, qn, Fl, V):
-    """V[j] = hᵀρ: ∂J/∂u_j per unit time, from the pen gradient G and the speed gradient GV."""
-    model.sensitivity(X, U, G, GV, qn, Fl, V)
+def sensitivity(f, X, U, G, GV, qn, Fl, V):
+    """V[j] = hᵀρ: ∂J/∂u_j per unit time, from the pen gradient G and the speed gradient qn·GV."""
+    f.sensitivity(X, U, G, GV, qn, Fl, V)
 
 
-def curve(model, V, U, alpha, r, Ustar, dJ):
+def curve(f, V, U, alpha, r, Ustar, dJ):
     """The optimal action curve u* and dJ/dλ within the model's limits."""
-    model.curve(V, U, alpha, r, Ustar, dJ)
+    f.curve(V, U, alpha, r, Ustar, dJ)
 
 
-def refresh(model, S_past, n_past):
+def refresh(f, S_past, n_past):
     """Start of a period: whatever the model's nominal needs from the memory."""
 
 
-def nominal(model, x, u):
-    """The feedback nominal at x into u (models with Search.feedback only)."""
+def nominal(f, X, j, U, k):
+    """The feedback nominal at the state X[j] into U[k] (models with Search.feedback only)."""
     raise NotImplementedError
 
 
-def advance(model, x, u):
-    """One executed step in place; False if the state is no longer finite."""
-    return model.advance(x, u)
+def advance(e, x, U, k):
+    """One executed step of the control U[k] from x, in place; False if the state is no longer
+    finite."""
+    return e.advance(x, U, k)
 
 
-def remember(model, S_past, x):
+def remember(mem, S_past, x):
     """An executed sample joins the memory: S_past += F_k(pen(x))."""
-    model.remember(S_past, x)
+    mem.remember(S_past, x)
 
 
-@overload(predict)
-def _predict(model, i, x0, U, mask, X, P, Fl, Ureal):
-    if _is_linear(model):
-        return lambda model, i, x0, U, mask, X, P, Fl, Ureal: kern.predict_linear(model, x0, U, mask, X, P,
-                                                                                   Fl, Ureal)
+def _of(t, cls) -> bool:
+    return isinstance(t, types.NamedTuple) and t.instance_class is cls
 
 
-@overload(sensitivity)
-def _sensitivity(model, X, U, G, GV, qn, Fl, V):
-    if _is_linear(model):
-        def impl(model, X, U, G, GV, qn, Fl, V):
-            GV *= qn
-            kern.adjoint_linear(G, GV, Fl, model.Adp, model.Bdp, model.ip, model.iv, model.dp, V)
-        return impl
+@overload(parts, inline="always")
+def _parts(model):
+    if _of(model, kern.LinearModel):
+        return lambda model: (model.forecast, model.exe, model.memory)
 
 
-@overload(curve)
-def _curve(model, V, U, alpha, r, Ustar, dJ):
-    if _is_linear(model):
-        return lambda model, V, U, alpha, r, Ustar, dJ: kern.action_curve(V, U, alpha, r, model.u_max, Ustar, dJ)
+@overload(predict, inline="always")
+def _predict(f, i, x0, U, mask, X, P, Fl, Ureal):
+    if _of(f, kern.Forecast):
+        return lambda f, i, x0, U, mask, X, P, Fl, Ureal: kern.predict_linear(f.step, x0, U, mask, f.descent, X, P,
+                                                                               Fl, Ureal)
 
 
-@overload(refresh)
-def _refresh(model, S_past, n_past):
-    if _is_linear(model):
-        def impl(model, S_past, n_past):
-            if model.feedback:  # the memory field of this period, frozen over its horizon
-                kern.memory_field(model, S_past, n_past)
-        return impl
+@overload(sensitivity, inline="always")
+def _sensitivity(f, X, U, G, GV, qn, Fl, V):
+    if _of(f, kern.Forecast):
+        return lambda f, X, U, G, GV, qn, Fl, V: kern.adjoint_linear(G, GV, qn, Fl, f.step, f.dp, V)
 
 
-@overload(nominal)
-def _nominal(model, x, u):
-    if _is_linear(model):
-        return lambda model, x, u: kern.descent(x, model, u)
+@overload(curve, inline="always")
+def _curve(f, V, U, alpha, r, Ustar, dJ):
+    if _of(f, kern.Forecast):
+        return lambda f, V, U, alpha, r, Ustar, dJ: kern.action_curve(V, U, alpha, r, f.u_max, Ustar, dJ)
 
 
-@overload(advance)
-def _advance(model, x, u):
-    if _is_linear(model):
-        return lambda model, x, u: kern.advance_linear(model, x, u)
+@overload(refresh, inline="always")
+def _refresh(f, S_past, n_past):
+    if _of(f, kern.Forecast):
+        if isinstance(f.types[3], types.NoneType):
+            return lambda f, S_past, n_past: None
+        # the memory field of this period, frozen over its horizon
+        return lambda f, S_past, n_past: kern.memory_field(f.descent, S_past, n_past)
 
 
-@overload(remember)
-def _remember(model, S_past, x):
-    if _is_linear(model):
-        return lambda model, S_past, x: kern.remember_linear(model, S_past, x)
+@overload(nominal, inline="always")
+def _nominal(f, X, j, U, k):
+    if _of(f, kern.Forecast):
+        if isinstance(f.types[3], types.NoneType):  # typed, never called (no Search.feedback)
+            return lambda f, X, j, U, k: None
+        return lambda f, X, j, U, k: kern.descent(f.descent, f.step.ip, f.step.iv, X, j, U, k)
+
+
+@overload(advance, inline="always")
+def _advance(e, x, U, k):
+    if _of(e, kern.Step):
+        return lambda e, x, U, k: kern.advance_linear(e, x, U, k)
+
+
+@overload(remember, inline="always")
+def _remember(mem, S_past, x):
+    if _of(mem, kern.Memory):
+        return lambda mem, S_past, x: kern.remember_linear(mem, S_past, x)
 
 
 # -- the loop -------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def _fill_rows(sched, j0, fill):
+    """sched[j] = fill for j ≥ j0."""
+    for j in range(j0, sched.shape[0]):
+        for b in range(sched.shape[1]):
+            sched[j, b] = fill[b]
+
+
 @numba.njit(cache=True, fastmath=False)
 def run_periods(model, cost, search, carry, i0, i1):
     """Sampling periods starting at steps i0, i0 + w·S, … < i1 (executed steps).
@@ -158,8 +180,9 @@ def run_periods(model, cost, search, carry, i0, i1):
     schedule. Returns (status, step): a status other than OK names the bad step.
     """
     state, S_past, sched, mask, stats, xs, us = carry
-    N, w, H = search.N, search.w, search.H
-    steps = search.S
+    N, w, steps, H, window, actions, L0, omega, max_backtracks, zero_nominal, feedback, r, gamma, u_max, fill = search
+    Q = cost.Q
+    fc, ex, mem = parts(model)
     n = state.shape[0]
     m = sched.shape[1]
     K = cost.phik.shape[0]
@@ -179,47 +202,48 @@ def run_periods(model, cost, search, carry, i0, i1):
     maskc = np.empty(H, dtype=mask.dtype)
     Fl = np.empty((H, n))
     Flc = np.empty((H, n))
-    ue = np.zeros(m)
+    ue = np.zeros((1, m))
+    xe = np.empty((1, n))
     i = i0
     while i < i1:
         n_past = i + 1
-        if search.zero_nominal:
-            for j in range(H):
-                sched[j, :] = search.fill
+        if zero_nominal:
+            _fill_rows(sched, 0, fill)
             mask[:] = 0
-        refresh(model, S_past, n_past)
-        for _ in range(search.actions):
-            bad = predict(model, i, state, sched, mask, X, P, Fl, Ureal)
+        refresh(fc, S_past, n_past)
+        for _ in range(actions):
+            bad = predict(fc, i, state, sched, mask, X, P, Fl, Ureal)
             if bad >= 0:
                 return NONFINITE, min(i + w * bad, N)
             J0 = kern.horizon_cost_grad(P, w, S_past, n_past, cost, ws, G)
-            qn = cost.Q * w / (n_past + w * H)
+            qn = Q * w / (n_past + w * H)
             J0 += qn * kern.speed_cost(X, cost, GV, True)
             if not math.isfinite(J0):
                 return COST_NONFINITE, i
-            sensitivity(model, X, Ureal, G, GV, qn, Fl, V)
-            curve(model, V, Ureal, search.gamma * J0, search.r, Ustar, dJ)
-            tau = kern.best_time(dJ, search.window)
+            sensitivity(fc, X, Ureal, G, GV, qn, Fl, V)
+            curve(fc, V, Ureal, gamma * J0, r, Ustar, dJ)
+            tau = kern.best_time(dJ, window)
             stats[0] += 1
             if tau < 0:
                 break
-            L = search.L0
+            L = L0
             accepted = False
-            for _k in range(search.max_backtracks + 1):
+            for _k in range(max_backtracks + 1):
                 j0 = max(0, tau - L // 2)
                 j1 = min(H, j0 + L)
                 Uc[:, :] = sched
                 maskc[:] = mask
                 for j in range(j0, j1):
-                    Uc[j, :] = Ustar[tau]
+                    for b in range(m):
+                        Uc[j, b] = Ustar[tau, b]
                     maskc[j] = 1
-                predict(model, i, state, Uc, maskc, Xc, Pc, Flc, Ureal)
+                predict(fc, i, state, Uc, maskc, Xc, Pc, Flc, Ureal)
                 Jc = kern.horizon_cost(Pc, w, S_past, n_past, cost, ws)
                 Jc += qn * kern.speed_cost(Xc, cost, GV, False)
                 if Jc < J0:
                     accepted = True
                     break
-                L = int(L * search.omega)
+                L = int(L * omega)
                 if L < 1:
                     break
             if not accepted:
@@ -232,26 +256,29 @@ def run_periods(model, cost, search, carry, i0, i1):
             j = jj // w
             if i >= N:
                 break
-            if search.feedback and not mask[j]:
+            if feedback and not mask[j]:
                 if jj % w == 0:  # held for a prediction step, as predicted
-                    nominal(model, state, ue)
-                sched[j, :] = ue
-            us[i, :] = sched[j]
+                    for a in range(n):
+                        xe[0, a] = state[a]
+                    nominal(fc, xe, 0, ue, 0)
+                sched[j, 0] = ue[0, 0]
+                sched[j, 1] = ue[0, 1]
             nu = 0.0
             for b in range(m):
+                us[i, b] = sched[j, b]
                 nu += sched[j, b] * sched[j, b]
-            if search.u_max > 0.0 and math.sqrt(nu) >= search.u_max * (1.0 - 1e-9):
+            if u_max > 0.0 and math.sqrt(nu) >= u_max * (1.0 - 1e-9):
                 stats[2] += 1
             stats[3] += 1
-            if not advance(model, state, sched[j]):
+            if not advance(ex, state, sched, j):
                 return NONFINITE, i + 1
             i += 1
-            xs[i, :] = state
-            remember(model, S_past, state)
+            for a in range(n):
+                xs[i, a] = state[a]
+            remember(mem, S_past, state)
         # Shift the schedule: what is left becomes the next nominal, `fill` after it.
         sched[: H - steps, :] = sched[steps:, :].copy()
-        for j in range(H - steps, H):
-            sched[j, :] = search.fill
+        _fill_rows(sched, H - steps, fill)
         mask[: H - steps] = mask[steps:].copy()
         mask[H - steps:] = 0
     return OK, i
@@ -321,8 +348,8 @@ class PythonModel:
                 Ustar[j] = self.dyn.saturate(Ustar[j])
             dJ[:] = np.einsum("ji,ji->j", V, Ustar - U)
 
-    def advance(self, x, u):
-        x[:] = self.dyn.reflect(self.dyn.step(x, u, self.dt), self.size)
+    def advance(self, x, U, k):
+        x[:] = self.dyn.reflect(self.dyn.step(x, U[k], self.dt), self.size)
         return bool(np.isfinite(x).all())
 
     def remember(self, S_past, x):

@@ -35,12 +35,12 @@ def _ck(pen, M, w1x, w1y, ihx, ihy):
     K = ihx.shape[0]
     n = pen.shape[0]
     acc = np.zeros((K, K))
-    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K)
+    cx = np.empty((1, K)); sx = np.empty((1, K)); cy = np.empty((1, K)); sy = np.empty((1, K))
     for j in range(M):
         px, py = _point(pen, j, n)
-        chebyshev(w1x * px, K, cx, sx)
-        chebyshev(w1y * py, K, cy, sy)
-        add_outer(acc, cx, cy)
+        chebyshev(w1x * px, K, cx, sx, 0)
+        chebyshev(w1y * py, K, cy, sy, 0)
+        add_outer(acc, cx, cy, 0)
     for a in range(K):
         for b in range(K):
             acc[a, b] *= ihx[a] * ihy[b] / M
@@ -54,12 +54,13 @@ def _grad(pen, M, Wh, w1x, w1y, wx, wy):
     K = wx.shape[0]
     n = pen.shape[0]
     g = np.zeros((n, 2))
-    cx = np.empty(K); sx = np.empty(K); cy = np.empty(K); sy = np.empty(K); col = np.empty(K)
+    cx = np.empty((1, K)); sx = np.empty((1, K)); cy = np.empty((1, K)); sy = np.empty((1, K))
+    col = np.empty(K)
     for j in range(M):
         px, py = _point(pen, j, n)
-        chebyshev(w1x * px, K, cx, sx)
-        chebyshev(w1y * py, K, cy, sy)
-        gx, gy = field_gradient(Wh, cx, sx, cy, sy, wx, wy, col)
+        chebyshev(w1x * px, K, cx, sx, 0)
+        chebyshev(w1y * py, K, cy, sy, 0)
+        gx, gy = field_gradient(Wh, cx, sx, cy, sy, 0, wx, wy, col)
         if j < n:
             g[j, 0] += gx
             g[j, 1] += gy
@@ -220,7 +221,7 @@ def descent(A, B, Kg, kf, a, b, z, v):
             dj += b[i, p] * s
         for p in range(n):
             dj += a[i, p] * z[i, p]
-        affine(Ai, Bi, z[i], v[i], z[i + 1])
+        affine(Ai, Bi, z, i, v, i)
     for p in range(n):
         dj += a[N, p] * z[N, p]
     return dj
@@ -243,7 +244,7 @@ def project_linear(Ad, Bd, x0, alpha, mu, Kg, x, u):
             for q in range(n):
                 s += Kg[i, p, q] * (alpha[i, q] - x[i, q])
             u[i, p] = s
-        affine(Ad, Bd, x[i], u[i], x[i + 1])
+        affine(Ad, Bd, x, i, u, i)
         for p in range(n):
             if not math.isfinite(x[i + 1, p]):
                 return i + 1

@@ -38,20 +38,23 @@ def _cfec_run(law, terms, Lx, Ly, dt, state, acc, i0, i1, out):
     ``out`` = (xs, us) filled. Returns -1, or the first step whose feedback is not finite (the
     plan stops there)."""
     xs, us = out
-    K = terms.phik.shape[0]
-    pt = Trig(np.empty(K), np.empty(K), np.empty(K), np.empty(K))
+    order, u_max, gain, pen_speed, kick = law
+    wx, wy = terms.wx, terms.wy
+    K = wx.shape[0]
+    T = Trig(np.empty((1, K)), np.empty((1, K)), np.empty((1, K)), np.empty((1, K)))
+    pt = Trig(T.cx[0], T.sx[0], T.cy[0], T.sy[0])  # the same memory, as rows
     syw = np.empty(K)
     px, py, vx, vy = state[0], state[1], state[2], state[3]
     for i in range(i0, i1):
         xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
-        chebyshev(terms.wx[1] * px if K > 1 else 0.0, K, pt.cx, pt.sx)
-        chebyshev(terms.wy[1] * py if K > 1 else 0.0, K, pt.cy, pt.sy)
+        chebyshev(wx[1] * px if K > 1 else 0.0, K, T.cx, T.sx, 0)
+        chebyshev(wy[1] * py if K > 1 else 0.0, K, T.cy, T.sy, 0)
         t = (i + 1) * dt
         bx, by = accumulate_field(acc, t, dt, terms, pt, syw)
-        if law.order == 2:
+        if order == 2:
             # c v + B; with no fixed gain, c = |B| / pen_speed makes this u ∝ −(v − v_d) with
             # v_d = −pen_speed·B/|B|: track the first-order direction at the pen speed.
-            c = law.gain if law.gain > 0.0 else math.sqrt(bx * bx + by * by) / law.pen_speed
+            c = gain if gain > 0.0 else math.sqrt(bx * bx + by * by) / pen_speed
             bx += c * vx
             by += c * vy
         nb = math.sqrt(bx * bx + by * by)
@@ -59,13 +62,13 @@ def _cfec_run(law, terms, Lx, Ly, dt, state, acc, i0, i1, out):
             state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
             return i
         if i > 0 and nb > 1e-300:
-            ux = -law.u_max * bx / nb
-            uy = -law.u_max * by / nb
+            ux = -u_max * bx / nb
+            uy = -u_max * by / nb
         else:  # one sample says nothing yet: the first step goes in a seeded direction
-            ux = law.u_max * law.kick[0]
-            uy = law.u_max * law.kick[1]
+            ux = u_max * kick[0]
+            uy = u_max * kick[1]
         us[i, 0] = ux; us[i, 1] = uy
-        if law.order == 1:
+        if order == 1:
             px += ux * dt
             py += uy * dt
         else:
