@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 __all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "chebyshev", "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient",
-           "accumulate_field", "barrier", "mirror", "outside", "reflect_pen"]
+           "CfecLaw", "cfec_run", "barrier", "mirror", "outside", "reflect_pen"]
 
 FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
 _kernel = numba.njit(cache=True, fastmath=False)
@@ -187,31 +187,84 @@ def field_gradient(W, CX, SX, CY, SY, j, wx, wy, col):
     return gx, gy
 
 
+class CfecLaw(NamedTuple):
+    """The constants of CFEC's feedback law."""
+
+    order: int  # 1: ṗ = u, 2: p̈ = u
+    u_max: float
+    gain: float  # second order: a fixed velocity gain c (0: c = |B| / pen_speed)
+    pen_speed: float
+    kick: np.ndarray  # the seeded direction of the first step
+
+
 @_fast_kernel
-def accumulate_field(acc, t, dt, c, pt, syw):
-    """acc += F_k(p)·dt (∫ F_k along the path so far) and the CFEC feedback field
-    B = Σ_k Λ_k S_k ∇F_k(p), S_k = acc_k − t φ_k, at the point with trig rows ``pt``
-    (FeedbackTerms ``c``; ``pt`` 1-D rows; ``syw`` (K,) scratch). One fused pass over the
-    coefficients."""
+def cfec_run(law, c, Lx, Ly, dt, state, acc, i0, i1, out):
+    """Closed-form ergodic control (CFEC), steps i0..i1-1 at dt: acc += F_k(p)·dt (∫ F_k
+    along the path so far), the feedback field B = Σ_k Λ_k S_k ∇F_k(p), S_k = acc_k − t φ_k
+    (FeedbackTerms ``c``), u = −u_max B/|B| (first order) or −u_max (c v + B)/|c v + B|
+    (second order), then the step and the reflection at the border. ``state`` = [x, y, vx, vy]
+    and ``acc`` are carried in place, ``out`` = (xs, us) filled. Returns −1, or the first step
+    whose feedback is not finite (the plan stops there). The field is one fused pass over the
+    coefficients per step, inside the step loop (a call per step would cost more)."""
+    xs, us = out
+    order, u_max, gain, pen_speed, kick = law
     phik, lam_h, inv_h, wx, wy = c
-    cx, sx, cy, sy = pt
     K = phik.shape[0]
-    for b in range(K):
-        syw[b] = sy[b] * wy[b]
-    bx = 0.0
-    by = 0.0
-    for a in range(K):
-        ca = cx[a]
-        gx = 0.0
-        gy = 0.0
+    T = Trig(np.empty((1, K)), np.empty((1, K)), np.empty((1, K)), np.empty((1, K)))
+    cx, sx, cy, sy = T.cx[0], T.sx[0], T.cy[0], T.sy[0]  # the same memory, as rows
+    syw = np.empty(K)
+    px, py, vx, vy = state[0], state[1], state[2], state[3]
+    for i in range(i0, i1):
+        xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
+        chebyshev(wx[1] * px if K > 1 else 0.0, K, T.cx, T.sx, 0)
+        chebyshev(wy[1] * py if K > 1 else 0.0, K, T.cy, T.sy, 0)
+        t = (i + 1) * dt
         for b in range(K):
-            acc[a, b] += ca * cy[b] * inv_h[a, b] * dt
-            s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
-            gx += s * cy[b]
-            gy += s * syw[b]
-        bx -= gx * sx[a] * wx[a]
-        by -= gy * ca
-    return bx, by
+            syw[b] = sy[b] * wy[b]
+        bx = 0.0
+        by = 0.0
+        for a in range(K):
+            ca = cx[a]
+            gx = 0.0
+            gy = 0.0
+            for b in range(K):
+                acc[a, b] += ca * cy[b] * inv_h[a, b] * dt
+                s = (acc[a, b] - t * phik[a, b]) * lam_h[a, b]
+                gx += s * cy[b]
+                gy += s * syw[b]
+            bx -= gx * sx[a] * wx[a]
+            by -= gy * ca
+        if order == 2:
+            # c v + B; with no fixed gain, g = |B| / pen_speed makes this u ∝ −(v − v_d) with
+            # v_d = −pen_speed·B/|B|: track the first-order direction at the pen speed.
+            g = gain if gain > 0.0 else math.sqrt(bx * bx + by * by) / pen_speed
+            bx += g * vx
+            by += g * vy
+        nb = math.sqrt(bx * bx + by * by)
+        if not math.isfinite(nb):
+            state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+            return i
+        if i > 0 and nb > 1e-300:
+            ux = -u_max * bx / nb
+            uy = -u_max * by / nb
+        else:  # one sample says nothing yet: the first step goes in a seeded direction
+            ux = u_max * kick[0]
+            uy = u_max * kick[1]
+        us[i, 0] = ux; us[i, 1] = uy
+        if order == 1:
+            px += ux * dt
+            py += uy * dt
+        else:
+            px += vx * dt + 0.5 * ux * dt * dt
+            py += vy * dt + 0.5 * uy * dt * dt
+            vx += ux * dt
+            vy += uy * dt
+        px, flip = mirror(px, 0.0, Lx)
+        vx = -vx if flip else vx
+        py, flip = mirror(py, 0.0, Ly)
+        vy = -vy if flip else vy
+    state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+    return -1
 
 
 # -- the border -------------------------------------------------------------------------------

@@ -8,80 +8,16 @@ k come from one cos/sin by the Chebyshev recurrence.
 """
 from __future__ import annotations
 
-import math
-from typing import ClassVar, NamedTuple
+from typing import ClassVar
 
-import numba
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
-from ergoframe.kernels import FAST, FeedbackTerms, Trig, accumulate_field, chebyshev, mirror
+from ergoframe.kernels import CfecLaw, FeedbackTerms, cfec_run
 
 CHUNKS = 50  # progress granularity
-
-
-class Law(NamedTuple):
-    """The feedback law's constants."""
-
-    order: int  # 1: ṗ = u, 2: p̈ = u
-    u_max: float
-    gain: float  # second order: a fixed velocity gain c (0: c = |B| / pen_speed)
-    pen_speed: float
-    kick: np.ndarray  # the seeded direction of the first step
-
-
-@numba.njit(cache=True, fastmath=FAST)
-def _cfec_run(law, terms, Lx, Ly, dt, state, acc, i0, i1, out):
-    """Steps i0..i1-1; ``state`` = [x, y, vx, vy] and ``acc`` = Σ F_k dt are carried in place,
-    ``out`` = (xs, us) filled. Returns -1, or the first step whose feedback is not finite (the
-    plan stops there)."""
-    xs, us = out
-    order, u_max, gain, pen_speed, kick = law
-    wx, wy = terms.wx, terms.wy
-    K = wx.shape[0]
-    T = Trig(np.empty((1, K)), np.empty((1, K)), np.empty((1, K)), np.empty((1, K)))
-    pt = Trig(T.cx[0], T.sx[0], T.cy[0], T.sy[0])  # the same memory, as rows
-    syw = np.empty(K)
-    px, py, vx, vy = state[0], state[1], state[2], state[3]
-    for i in range(i0, i1):
-        xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
-        chebyshev(wx[1] * px if K > 1 else 0.0, K, T.cx, T.sx, 0)
-        chebyshev(wy[1] * py if K > 1 else 0.0, K, T.cy, T.sy, 0)
-        t = (i + 1) * dt
-        bx, by = accumulate_field(acc, t, dt, terms, pt, syw)
-        if order == 2:
-            # c v + B; with no fixed gain, c = |B| / pen_speed makes this u ∝ −(v − v_d) with
-            # v_d = −pen_speed·B/|B|: track the first-order direction at the pen speed.
-            c = gain if gain > 0.0 else math.sqrt(bx * bx + by * by) / pen_speed
-            bx += c * vx
-            by += c * vy
-        nb = math.sqrt(bx * bx + by * by)
-        if not math.isfinite(nb):
-            state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
-            return i
-        if i > 0 and nb > 1e-300:
-            ux = -u_max * bx / nb
-            uy = -u_max * by / nb
-        else:  # one sample says nothing yet: the first step goes in a seeded direction
-            ux = u_max * kick[0]
-            uy = u_max * kick[1]
-        us[i, 0] = ux; us[i, 1] = uy
-        if order == 1:
-            px += ux * dt
-            py += uy * dt
-        else:
-            px += vx * dt + 0.5 * ux * dt * dt
-            py += vy * dt + 0.5 * uy * dt * dt
-            vx += ux * dt
-            vy += uy * dt
-        px, flip = mirror(px, 0.0, Lx)
-        vx = -vx if flip else vx
-        py, flip = mirror(py, 0.0, Ly)
-        vy = -vy if flip else vy
-    state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
-    return -1
 
 
 class CFEC(Controller):
@@ -122,10 +58,10 @@ class CFEC(Controller):
         inv_h = 1.0 / basis.h
         terms = FeedbackTerms(np.ascontiguousarray(problem.phik, dtype=float), basis.lam * inv_h, inv_h,
                               basis.wx, basis.wy)
-        law = Law(order, float(dynamics.u_max), self.params.damping, self.params.cruise_speed, kick)
+        law = CfecLaw(order, float(dynamics.u_max), self.params.damping, self.params.cruise_speed, kick)
         bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
-            bad = _cfec_run(law, terms, Lx, Ly, problem.dt, state, acc, i0, i1, (xs, us))
+            bad = cfec_run(law, terms, Lx, Ly, problem.dt, state, acc, i0, i1, (xs, us))
             if bad >= 0:
                 raise PlanningError(f"cfec: the feedback became non-finite at step {bad} "
                                     f"(t = {bad * problem.dt:.3f} s); check the target and the parameters")
