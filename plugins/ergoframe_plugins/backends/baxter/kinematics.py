@@ -18,6 +18,7 @@ import numpy as np
 import numba
 
 from ergoframe.errors import PlanningError, PluginError
+from ergoframe.linalg import spd_solve
 
 __all__ = ["JOINTS", "ArmModel", "urdf_path", "urdf_limits", "IKFailure"]
 
@@ -98,39 +99,13 @@ def _dls_step(Jf, pos, R, target, axis, B, q, mid, wn, lower, upper, damping, nu
             A[b, a] = s
         A[a, a] += damping * damping
     # dq = J⁺ e + (I − J⁺ J) g, with J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹
-    y = _spd_solve(A, rhs)
+    y = spd_solve(A, rhs)
     for j in range(n):
         s = g[j]
         for a in range(5):
             s += J[a, j] * y[a]
         q[j] = min(max(q[j] + s, lower[j]), upper[j])
     return False
-
-
-@numba.njit(cache=True)
-def _spd_solve(A, b):
-    """x = A⁻¹ b for a small symmetric positive definite A, by Cholesky."""
-    n = b.shape[0]
-    L = np.zeros((n, n))
-    for i in range(n):
-        for k in range(i + 1):
-            s = A[i, k]
-            for m in range(k):
-                s -= L[i, m] * L[k, m]
-            L[i, k] = math.sqrt(s) if i == k else s / L[k, k]
-    y = np.empty(n)
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    x = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
-    return x
 
 
 def _pin():
