@@ -24,7 +24,7 @@ def drawing(n: int):
     d = Path(tempfile.mkdtemp())
     prof = {"name": "bench", "backend": {"name": "canvas"}, "canvas": {"width": 0.4, "height": 0.3},
             "pen": {"width": 0.003}, "draw": {"duration": n * 0.01, "dt": 0.01, "coefficients": 40},
-            "dynamics": {"single_integrator": {"max_speed": 0.2}}}
+            "dynamics": {"single_integrator": {"pen_speed": 0.2}}}
     (d / "p.yaml").write_text(yaml.safe_dump(prof))
     res = draw(d / "p.yaml", out=d / "run")
     tr = read_csv(res.out / "trajectory.csv")

@@ -50,7 +50,7 @@ def bench_cfec() -> None:
     size = (0.18, 0.20)
     tgt = Target.from_grey(render_text("N", aspect=0.9), size, "text:N")
     cfec = registry.load("controller", "cfec")()
-    for dyn_name, params in (("single_integrator", {"max_speed": 0.75}), ("double_integrator", {"max_accel": 200.0})):
+    for dyn_name, params in (("single_integrator", {"pen_speed": 0.75}), ("double_integrator", {"max_acceleration": 200.0})):
         dyn = registry.load("dynamics", dyn_name)(**params)
         for K in (20, 50):
             b = Basis(K, size)

@@ -37,4 +37,4 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {max_speed: 0.2}    # m/s: 12 m of line in 60 s, ink coverage ≈ 0.3
+  single_integrator: {pen_speed: 0.2}    # m/s: 12 m of line in 60 s, ink coverage ≈ 0.3

@@ -58,9 +58,9 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  double_integrator: {max_accel: 3.0}    # m/s²
-  single_integrator: {max_speed: 0.2}    # m/s
+  double_integrator: {max_acceleration: 3.0}    # m/s²
+  single_integrator: {pen_speed: 0.2}    # m/s
 controllers:
-  cfec: {cruise_speed: 0.2}    # m/s, the pen speed the plan settles at
+  cfec: {pen_speed: 0.2}    # m/s, the pen speed the plan settles at
   eisac: {speed_limit: 0.2}
-  pto: {init_speed: 0.2}
+  pto: {pen_speed: 0.2}

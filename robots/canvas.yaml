@@ -16,10 +16,10 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {max_speed: 0.75}     # m/s
-  double_integrator: {max_accel: 200.0}    # m/s²; turn radius v²/a ≈ 3 mm
-  damped_spring: {max_accel: 200.0}
+  single_integrator: {pen_speed: 0.75}     # m/s
+  double_integrator: {max_acceleration: 200.0}    # m/s²; turn radius v²/a ≈ 3 mm
+  damped_spring: {max_acceleration: 200.0}
 controllers:
-  cfec: {cruise_speed: 0.75}   # second order: the speed the pen settles at, m/s
-  pto: {init_speed: 0.75}   # initial sweep at the cfec pen speed: ink coverage ≈ 0.3 in 60 s
+  cfec: {pen_speed: 0.75}   # second order: the speed the pen settles at, m/s
+  pto: {pen_speed: 0.75}   # initial sweep at the cfec pen speed: ink coverage ≈ 0.3 in 60 s
   eisac: {speed_limit: 0.9}   # m/s, soft: ink coverage ≈ 0.4 on N in 60 s, ≈ 0.65 on the portrait in 120 s

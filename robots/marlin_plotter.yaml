@@ -40,8 +40,8 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {max_speed: 0.34}
-  double_integrator: {max_accel: 200.0}
-  damped_spring: {max_accel: 200.0}
+  single_integrator: {pen_speed: 0.34}
+  double_integrator: {max_acceleration: 200.0}
+  damped_spring: {max_acceleration: 200.0}
 controllers:
-  cfec: {cruise_speed: 0.34}   # second order: the speed the pen settles at, m/s
+  cfec: {pen_speed: 0.34}   # second order: the speed the pen settles at, m/s

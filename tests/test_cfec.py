@@ -20,12 +20,12 @@ def _plan(target, dyn_name, duration=30.0, dt=0.002, K=20, seed=0, **dyn_params)
     basis = Basis(K, SIZE)
     prob = Problem(basis=basis, phik=target.phi_k(basis), duration=duration, dt=dt,
                    x0=dyn.initial_state(np.array([0.09, 0.1])), seed=seed)
-    ctl = registry.load("controller", "cfec")(cruise_speed=0.75)
+    ctl = registry.load("controller", "cfec")(pen_speed=0.75)
     return ctl.plan(prob, dyn), prob, dyn
 
 
-@pytest.mark.parametrize("dyn_name,params", [("single_integrator", {"max_speed": 0.75}),
-                                             ("double_integrator", {"max_accel": 200.0})])
+@pytest.mark.parametrize("dyn_name,params", [("single_integrator", {"pen_speed": 0.75}),
+                                             ("double_integrator", {"max_acceleration": 200.0})])
 def test_plan_shapes_limits_and_canvas(letter_N, dyn_name, params):
     plan, prob, dyn = _plan(letter_N, dyn_name, **params)
     N = prob.steps
@@ -39,8 +39,8 @@ def test_plan_shapes_limits_and_canvas(letter_N, dyn_name, params):
         assert np.all(step <= dyn.u_max * prob.dt + 1e-12)
 
 
-@pytest.mark.parametrize("dyn_name,params", [("single_integrator", {"max_speed": 0.75}),
-                                             ("double_integrator", {"max_accel": 200.0})])
+@pytest.mark.parametrize("dyn_name,params", [("single_integrator", {"pen_speed": 0.75}),
+                                             ("double_integrator", {"max_acceleration": 200.0})])
 def test_metric_falls_far_below_its_early_value(letter_N, dyn_name, params):
     plan, prob, _ = _plan(letter_N, dyn_name, duration=60.0, **params)
     b = prob.basis
@@ -60,7 +60,7 @@ def test_deterministic_for_a_seed_and_seed_matters(letter_N):
 def test_pen_stays_inside_without_dwelling_on_the_border(letter_N):
     # Started on the corner: a pen clamped to the border would slide along it for good
     # (the cosine basis has no normal gradient there); a reflected one leaves.
-    dyn = registry.load("dynamics", "single_integrator")(max_speed=0.75)
+    dyn = registry.load("dynamics", "single_integrator")(pen_speed=0.75)
     basis = Basis(20, SIZE)
     prob = Problem(basis=basis, phik=letter_N.phi_k(basis), duration=20.0, dt=0.002,
                    x0=dyn.initial_state(np.array([0.0, 0.0])), seed=1)
@@ -75,7 +75,7 @@ def test_a_target_on_the_border_is_covered():
     g = np.ones((200, 180))
     g[:, :6] = 0.0  # all the density in a thin strip along the left border
     tgt = Target.from_grey(g, SIZE, "strip", contrast="none")
-    plan, prob, _ = _plan(tgt, "single_integrator", duration=10.0, max_speed=0.75)
+    plan, prob, _ = _plan(tgt, "single_integrator", duration=10.0, pen_speed=0.75)
     assert np.mean(plan.pen[:, 0] < 0.03) > 0.5
 
 
@@ -84,3 +84,10 @@ def test_unsupported_dynamics_are_refused_with_the_reason():
     spring = registry.load("dynamics", "damped_spring")()
     assert "first- or second-order" in cls.unsupported_reason(spring)
     assert cls.unsupported_reason(registry.load("dynamics", "single_integrator")()) is None
+
+
+def test_an_absurd_pen_speed_ends_inside_the_canvas(letter_N):
+    """Each step overshoots the canvas by ~1e300 widths; the reflection folds it back in one go
+    (mirror by mirror it never ended)."""
+    plan, _, _ = _plan(letter_N, "single_integrator", duration=0.05, pen_speed=1e300)
+    assert np.all(plan.pen >= 0) and np.all(plan.pen <= np.array(SIZE))

@@ -7,42 +7,16 @@ import pytest
 from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.errors import PlanningError, ProfileError
-from ergoframe.interfaces import Dynamics, Problem
+from ergoframe.interfaces import Problem
 from ergoframe.kernels import BasisArrays, Border
 from ergoframe.target import Target, render_text
 from ergoframe_plugins.controllers import _eisac_kernels as kern
 from ergoframe_plugins.controllers.eisac import EISAC
 from ergoframe_plugins.dynamics.integrators import DoubleIntegrator
 
+from dynamics_models import Unicycle
+
 SIZE = (0.18, 0.20)
-
-
-class Unicycle(Dynamics):
-    """A nonlinear pen carrier: x = (px, py, θ), u = (forward, turn) scaled to |u| ≤ 1."""
-
-    name = "unicycle"
-    state_names = ("x", "y", "theta")
-    input_names = ("v", "omega")
-    v0, w0 = 0.5, 15.0  # m/s and rad/s at |u| = 1
-
-    @property
-    def u_max(self):
-        return 1.0
-
-    def f(self, x, u):
-        return np.array([self.v0 * u[0] * np.cos(x[2]), self.v0 * u[0] * np.sin(x[2]), self.w0 * u[1]])
-
-    def dfdx(self, x, u):
-        A = np.zeros((3, 3))
-        A[0, 2] = -self.v0 * u[0] * np.sin(x[2])
-        A[1, 2] = self.v0 * u[0] * np.cos(x[2])
-        return A
-
-    def dfdu(self, x, u):
-        return np.array([[self.v0 * np.cos(x[2]), 0.0], [self.v0 * np.sin(x[2]), 0.0], [0.0, self.w0]])
-
-    def initial_state(self, pen_xy):
-        return np.array([pen_xy[0], pen_xy[1], 0.3])
 
 
 class PoisonedUnicycle(Unicycle):
@@ -92,12 +66,12 @@ def builtin(name, **params):
     return registry.load("dynamics", name)(**params)
 
 
-DYNAMICS = [("single_integrator", {"max_speed": 0.75}), ("double_integrator", {"max_accel": 200.0}),
-            ("damped_spring", {"max_accel": 200.0})]
+DYNAMICS = [("single_integrator", {"pen_speed": 0.75}), ("double_integrator", {"max_acceleration": 200.0}),
+            ("damped_spring", {"max_acceleration": 200.0})]
 
 
 def eisac():
-    return EISAC(speed_limit=0.9)
+    return EISAC(pen_speed=0.75)  # soft speed limit 1.2 × 0.75 m/s
 
 
 def assert_valid(plan, pr, dyn):
@@ -135,16 +109,25 @@ def test_lagging_pen_defaults_and_overrides_per_dynamics():
     spring, di, si = builtin("damped_spring"), builtin("double_integrator"), builtin("single_integrator")
     assert [EISAC.relative_degree(d) for d in (si, di, spring)] == [1, 2, 3]
     assert EISAC.relative_degree(Unicycle()) is None
-    auto = EISAC(speed_limit=0.9).settings_for(spring)
-    assert (auto.horizon, auto.prediction_step, auto.speed_limit) == (0.1, 0.01, 0.9)
+    auto = EISAC(pen_speed=0.75).settings_for(spring)
+    assert (auto.horizon, auto.prediction_step, auto.pen_speed) == (0.1, 0.01, 0.75)
     assert EISAC(horizon=0.3).settings_for(spring).horizon == 0.3  # set explicitly: kept
     assert EISAC().settings_for(di).horizon == EISAC.Params().horizon
     ctl = EISAC(for_dynamics={"double_integrator": {"horizon": 0.05}})
     assert ctl.settings_for(di).horizon == 0.05 and ctl.settings_for(si).horizon == EISAC.Params().horizon
 
 
+def test_soft_speed_limit_is_a_margin_over_the_pen_speed():
+    limit = EISAC.soft_speed_limit
+    assert limit(EISAC(pen_speed=0.5).params, SIZE) == 1.2 * 0.5
+    assert limit(EISAC(pen_speed=0.5, speed_margin=2.0).params, SIZE) == 1.0
+    # the deprecated absolute form is used as given (a margin would round it differently)
+    assert limit(EISAC(pen_speed=0.75, speed_limit=0.9).params, SIZE) == 0.9
+    assert limit(EISAC().params, SIZE) == 3.3 * np.hypot(*SIZE)  # no pen speed: canvas diagonals
+
+
 def test_deterministic_for_a_seed(phik_N):
-    dyn = builtin("double_integrator", max_accel=200.0)
+    dyn = builtin("double_integrator", max_acceleration=200.0)
     a = eisac().plan(problem(phik_N, dyn, duration=1.0, seed=3), dyn)
     b = eisac().plan(problem(phik_N, dyn, duration=1.0, seed=3), dyn)
     c = eisac().plan(problem(phik_N, dyn, duration=1.0, seed=4), dyn)
@@ -176,9 +159,9 @@ def test_limits_of_the_model_own_saturate(phik_N):
 
 
 def test_python_path_on_a_linear_model(phik_N):
-    dyn = SlowDoubleIntegrator(max_accel=200.0)
+    dyn = SlowDoubleIntegrator(max_acceleration=200.0)
     pr = problem(phik_N, dyn, duration=2.0, dt=0.004)
-    plan = EISAC(speed_limit=0.9, prediction_step=0.008, sampling_period=0.008,
+    plan = EISAC(pen_speed=0.75, prediction_step=0.008, sampling_period=0.008,
                  horizon=0.04).plan(pr, dyn)
     assert_valid(plan, pr, dyn)
     assert eps_at(plan, pr, 2.0) < 0.3 * eps_at(plan, pr, 0.3)
@@ -192,7 +175,7 @@ def test_nan_in_the_state_names_the_step(phik_N):
 
 
 def test_nan_in_a_linear_model_names_the_step(phik_N):
-    dyn = BrokenLinear(max_accel=1.0)
+    dyn = BrokenLinear(max_acceleration=1.0)
     with pytest.raises(PlanningError, match=r"non-finite at step 1 \(t = 0.002 s\)"):
         EISAC().plan(problem(phik_N, dyn, duration=0.1), dyn)
 
@@ -277,7 +260,9 @@ def test_registered_as_a_plugin():
 class BoxCart(Unicycle):
     """Inputs in their own units with box limits: v in [0, 0.3] m/s, ω in ±40 rad/s."""
 
-    v0, w0 = 1.0, 1.0
+    class Params(Unicycle.Params):
+        v0: float = 1.0
+        w0: float = 1.0
 
     @property
     def u_max(self):
@@ -289,7 +274,7 @@ class BoxCart(Unicycle):
 
 def test_action_curve_is_scaled_to_the_input_limits(phik_N):
     assert np.allclose(EISAC.input_scale(BoxCart()), [0.3, 40.0])
-    assert np.allclose(EISAC.input_scale(builtin("single_integrator", max_speed=0.75)), [0.75, 0.75])
+    assert np.allclose(EISAC.input_scale(builtin("single_integrator", pen_speed=0.75)), [0.75, 0.75])
     dyn = BoxCart()
     pr = problem(phik_N, dyn, duration=4.0, dt=0.01)
     plan = EISAC(default_control=[0.3, 0.0], sampling_period=0.05, horizon=0.2,
@@ -306,7 +291,7 @@ def test_descent_nominal_on_the_integrators(phik_N):
     for name, params in DYNAMICS[:2]:
         dyn = builtin(name, **params)
         pr = problem(phik_N, dyn, duration=6.0)
-        plan = EISAC(speed_limit=0.9, nominal="descent").plan(pr, dyn)
+        plan = EISAC(pen_speed=0.75, nominal="descent").plan(pr, dyn)
         assert_valid(plan, pr, dyn)
         early, end = eps_at(plan, pr, 0.5), eps_at(plan, pr, pr.duration)
         assert end < 0.2 * early, (name, early, end)

@@ -9,7 +9,7 @@ import pytest
 from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.errors import PlanningError, ProfileError
-from ergoframe.interfaces import Dynamics, Problem
+from ergoframe.interfaces import Problem
 from ergoframe.linalg import discretise
 from ergoframe.target import Target, render_text
 from ergoframe_plugins.controllers import _pto_kernels as kn
@@ -17,30 +17,9 @@ from ergoframe_plugins.controllers.pto import PTO
 from ergoframe_plugins.dynamics.damped_spring import DampedSpring
 from ergoframe_plugins.dynamics.integrators import DoubleIntegrator, SingleIntegrator
 
+from dynamics_models import Unicycle
+
 SIZE = (0.18, 0.20)
-
-
-class Unicycle(Dynamics):
-    """A nonlinear pen carrier: state (x, y, θ), control (v, ω). No linear_model()."""
-
-    name = "unicycle"
-    state_names = ("x", "y", "theta")
-    input_names = ("v", "omega")
-
-    def f(self, x, u):
-        return np.array([u[0] * np.cos(x[2]), u[0] * np.sin(x[2]), u[1]])
-
-    def dfdx(self, x, u):
-        A = np.zeros((3, 3))
-        A[0, 2] = -u[0] * np.sin(x[2])
-        A[1, 2] = u[0] * np.cos(x[2])
-        return A
-
-    def dfdu(self, x, u):
-        return np.array([[np.cos(x[2]), 0.0], [np.sin(x[2]), 0.0], [0.0, 1.0]])
-
-    def initial_state(self, pen_xy):
-        return np.array([pen_xy[0], pen_xy[1], 0.0])
 
 
 class PoisonedIntegrator(SingleIntegrator):
@@ -67,7 +46,7 @@ def problem(letter, dyn, K=10, duration=6.0, dt=0.01, seed=0, start=(0.09, 0.10)
                    x0=dyn.initial_state(np.asarray(start, float)), seed=seed)
 
 
-FAST = dict(iterations=25, init_speed=0.3)
+FAST = dict(iterations=25, pen_speed=0.3)
 
 
 # -- numerics ---------------------------------------------------------------------------------
@@ -134,7 +113,8 @@ def test_zoh_matches_the_integrators_exact_steps():
 
 
 # -- plans ------------------------------------------------------------------------------------
-@pytest.mark.parametrize("dyn", [SingleIntegrator(), DoubleIntegrator(), DampedSpring(), Unicycle()],
+@pytest.mark.parametrize("dyn", [SingleIntegrator(), DoubleIntegrator(), DampedSpring(),
+                                 Unicycle(v0=1.0, w0=1.0, heading=0.0)],
                          ids=lambda d: d.name)
 def test_plan_invariants_on_every_model(letter, dyn):
     pb = problem(letter, dyn, duration=5.0, dt=0.02)
@@ -164,7 +144,7 @@ def test_plan_invariants_on_every_model(letter, dyn):
 def test_final_metric_well_below_the_initial_trajectory(letter):
     dyn = SingleIntegrator()
     pb = problem(letter, dyn, K=12, duration=20.0, dt=0.01)
-    plan = PTO(iterations=60, init_speed=0.4).plan(pb, dyn)
+    plan = PTO(iterations=60, pen_speed=0.4).plan(pb, dyn)
     eps = pb.basis.metric(pb.basis.c_k(plan.pen), pb.phik)
     assert eps < 0.1 * plan.info["metric_initial"]
     # Also along the drawn polyline, not only at the samples the optimiser saw.
@@ -200,7 +180,7 @@ def test_stays_inside_from_a_corner_without_barrier(letter):
     """With no barrier the rejection of outside candidates alone keeps the pen in."""
     dyn = SingleIntegrator()
     pb = problem(letter, dyn, start=(0.001, 0.199))
-    plan = PTO(barrier_weight=0.0, iterations=40, init_speed=0.5, init_margin=0.0).plan(pb, dyn)
+    plan = PTO(barrier_weight=0.0, iterations=40, pen_speed=0.5, init_margin=0.0).plan(pb, dyn)
     assert (plan.pen >= 0).all() and (plan.pen <= np.array(SIZE)).all()
     assert plan.info["metric"][-1] < plan.info["metric_initial"]
 
@@ -226,7 +206,8 @@ def test_nan_start_state_names_step_zero(letter):
         PTO(**FAST).plan(pb, dyn)
 
 
-@pytest.mark.parametrize("params, field", [({"iterations": -1}, "iterations"), ({"R": "big"}, "R"),
+@pytest.mark.parametrize("params, field", [({"iterations": -1}, "iterations"),
+                                           ({"control_weight": "big"}, "control_weight"),
                                            ({"armijo_beta": 1.5}, "armijo_beta"),
                                            ({"init": "spiral"}, "init"), ({"Q": 1}, "Q")])
 def test_bad_params_are_one_line_profile_errors(params, field):
@@ -244,7 +225,7 @@ def test_registered_and_run_from_the_cli(tmp_path, run_cli, check_run):
     s = json.loads((out / "summary.json").read_text())
     info = s["plan_info"]
     assert s["controller"] == "pto" and info["iterations"] == len(info["cost"]) - 1 > 0
-    assert s["controller_params"]["init_speed"] == 0.75  # from robots/canvas.yaml
+    assert s["controller_params"]["pen_speed"] == 0.75  # from robots/canvas.yaml
     chk = check_run(out)  # ≥ 2000 samples: it scores the samples themselves, as draw does
     assert chk["inside_canvas"]
     assert chk["metric_recomputed"] == pytest.approx(s["metric_final"], rel=0.03)

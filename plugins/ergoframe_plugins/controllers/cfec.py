@@ -25,15 +25,16 @@ class CFEC(Controller):
 
     name = "cfec"
     saturates = True
+    renamed_params: ClassVar[dict[str, str]] = {"cruise_speed": "pen_speed", "damping": "velocity_gain"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
-        cruise_speed: float = Field(
+        pen_speed: float = Field(
             0.5, gt=0, description="second order: the speed the pen settles at, m/s; sets the "
-            "velocity gain c = |B| / cruise_speed in u ∝ −(c v + B)")
-        damping: float = Field(
-            0.0, ge=0, description="second order: a fixed velocity gain c instead (the published "
-            "form, 0 = use cruise_speed); the pen then settles near |B| / c, which depends on K")
+            "velocity gain c = |B| / pen_speed in u ∝ −(c v + B)")
+        velocity_gain: float = Field(
+            0.0, ge=0, description="second order: a fixed velocity gain c instead, 1/s (the "
+            "published form; 0 = use pen_speed); the pen then settles near |B| / c, which depends on K")
 
     @classmethod
     def unsupported_reason(cls, dynamics):
@@ -58,7 +59,7 @@ class CFEC(Controller):
         inv_h = 1.0 / basis.h
         terms = FeedbackTerms(np.ascontiguousarray(problem.phik, dtype=float), basis.lam * inv_h, inv_h,
                               basis.wx, basis.wy)
-        law = CfecLaw(order, float(dynamics.u_max), self.params.damping, self.params.cruise_speed, kick)
+        law = CfecLaw(order, float(dynamics.u_max), self.params.velocity_gain, self.params.pen_speed, kick)
         bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
             bad = cfec_run(law, terms, Lx, Ly, problem.dt, state, acc, i0, i1, (xs, us))

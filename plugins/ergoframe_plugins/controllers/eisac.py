@@ -1,7 +1,7 @@
 """Ergodic iterative Sequential Action Control (E-iSAC).
 
 Ansari & Murphey's SAC in the ergodic form of Mavrommati et al. (IEEE T-RO 2018), as used
-by Prabhakar et al. (WAFR 2016); DESIGN.md §4. Every sampling period t_s:
+by Prabhakar et al. (WAFR 2016); docs/design.md, E-iSAC. Every sampling period t_s:
 
 1. predict x over the horizon [t_i, t_i + T] under the nominal schedule (what is left of
    the previous one, zero after it);
@@ -22,8 +22,8 @@ Where this departs from the textbook form, and why (measured on the canvas profi
   pen was pushed into the border past a bounce and slid along it;
 - R is relative to the strongest sensitivity of the horizon, because |hᵀρ| shrinks as the
   memory grows and a fixed R ended up suppressing every action late in a drawing;
-- an optional soft speed limit: a pen driven through its acceleration otherwise rushed to
-  ~30 m/s (the ergodic cost rewards it) and blackened the page;
+- an optional soft speed limit (speed_margin × pen_speed): a pen driven through its
+  acceleration otherwise rushed to ~30 m/s (the ergodic cost rewards it) and blackened the page;
 - ``for_dynamics`` overrides: the spring-driven pen wants coarser, longer actions.
 
 Why the default horizon is short (0.02 s), measured on the canvas profile (letter N, K = 50,
@@ -40,7 +40,7 @@ do) halves the damage (T = 0.1 s: 0.0049, 0.2 s: 0.015) but does not reverse it.
 """
 from __future__ import annotations
 
-from typing import Any, Literal, Optional
+from typing import Any, ClassVar, Literal, Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -67,6 +67,8 @@ class EISAC(Controller):
 
     name = "eisac"
     saturates = True
+    # speed_limit is not a rename: it stays a (deprecated) field, an absolute limit
+    renamed_params: ClassVar[dict[str, str]] = {"Q": "metric_weight", "R": "control_weight"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
@@ -75,10 +77,10 @@ class EISAC(Controller):
             "whole number of dt, at least one)")
         horizon: float = Field(
             0.02, gt=0, description="T: prediction horizon, s (at least one sampling period)")
-        Q: float = Field(1000.0, gt=0, description="weight on the ergodic metric ε in the cost")
-        R: float = Field(1.0, ge=0, description="control weight of the action curve, relative: "
-                         "R = r·max_t |hᵀρ|²·I over the horizon, so one value suits any Q, "
-                         "canvas and time (0: SAC's minimum-norm action)")
+        metric_weight: float = Field(1000.0, gt=0, description="Q: weight on the ergodic metric ε in the cost")
+        control_weight: float = Field(
+            1.0, ge=0, description="R: control weight of the action curve, relative: R = r·max_t |hᵀρ|²·I "
+            "over the horizon, so one value suits any Q, canvas and time (0: SAC's minimum-norm action)")
         gamma: float = Field(-100.0, lt=0, description="γ < 0: desired sensitivity α_d = γ J, "
                              "the cost-change rate the action asks for, 1/s")
         actions: int = Field(4, ge=1, le=20, description="actions searched per sampling period "
@@ -98,10 +100,17 @@ class EISAC(Controller):
         barrier_margin: float = Field(
             0.01, gt=0, lt=0.5, description="width of the barrier zone along each border, "
             "fraction of the canvas side")
+        pen_speed: float | None = Field(
+            None, gt=0, description="the speed the pen draws at, m/s (a profile's pen.speed); sets the "
+            "soft speed limit speed_margin × pen_speed. None: the limit is 3.3 canvas diagonals per "
+            "second (0.9 m/s on an 18 × 20 cm sheet)")
+        speed_margin: float = Field(
+            1.2, gt=0, description="the soft limit on the pen speed, for models whose state holds the "
+            "pen velocity (a pen driven by acceleration has no other speed bound), as a multiple of "
+            "pen_speed")
         speed_limit: float | None = Field(
-            None, gt=0, description="soft limit on the pen speed, m/s, for models whose state "
-            "holds the pen velocity (a pen driven by acceleration has no other speed bound); "
-            "None: 3.3 canvas diagonals per second (0.9 m/s on an 18 × 20 cm sheet)")
+            None, gt=0, description="deprecated: the soft speed limit in m/s, used as given instead of "
+            "speed_margin × pen_speed (use speed_margin)")
         speed_weight: float = Field(0.1, ge=0, description="weight of the speed limit, "
                                     "relative to ε (0: no speed limit)")
         prediction_step: float | None = Field(
@@ -152,6 +161,16 @@ class EISAC(Controller):
             merged.update({k: v for k, v in SLUGGISH.items() if k not in p.model_fields_set})
         merged.update(p.for_dynamics.get(dynamics.name, {}))
         return self.Params(**merged)
+
+    @staticmethod
+    def soft_speed_limit(p, size) -> float:
+        """The soft speed limit in force, m/s: speed_margin × pen_speed, or the deprecated
+        absolute speed_limit, or without either 3.3 canvas diagonals per second."""
+        if p.speed_limit is not None:
+            return p.speed_limit
+        if p.pen_speed is not None:
+            return p.speed_margin * p.pen_speed
+        return SPEED_DIAGONALS * float(np.hypot(*size))
 
     @staticmethod
     def relative_degree(dynamics: Dynamics) -> int | None:
@@ -262,13 +281,13 @@ class EISAC(Controller):
             kick = np.asarray(dynamics.saturate(fill + kick), dtype=float)
         else:
             fill = np.zeros(m)
-        vref = p.speed_limit if p.speed_limit is not None else SPEED_DIAGONALS * float(np.hypot(Lx, Ly))
+        vref = self.soft_speed_limit(p, basis.size)
         arrays = BasisArrays.of(basis)
-        cost = kern.Cost(arrays, phik, p.Q, Border(Lx, Ly, p.barrier_margin * Lx, p.barrier_margin * Ly),
+        cost = kern.Cost(arrays, phik, p.metric_weight, Border(Lx, Ly, p.barrier_margin * Lx, p.barrier_margin * Ly),
                          p.barrier_weight, iv, vref, p.speed_weight)
         feedback = p.nominal == "descent"
         search = Search(N, w, S_steps, H, W, p.actions, L, p.backtrack, p.max_backtracks, p.nominal == "zero",
-                        feedback, p.R, p.gamma, u_lim, fill)
+                        feedback, p.control_weight, p.gamma, u_lim, fill)
         stats = np.zeros(4)
         mask = np.ones(H, dtype=np.int64)  # the seeded kick is the first horizon's nominal
         carry = Carry(x0.copy(), S_past, np.tile(kick, (H, 1)), mask, stats, xs, us)

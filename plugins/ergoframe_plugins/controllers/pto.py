@@ -9,7 +9,8 @@ with ε taken over the samples and the midpoints between them (so a coarse dt ca
 what the drawn polyline does between samples), β a quadratic barrier inside a margin along
 the canvas border, and R' = R / (T ū²) with ū² the mean |u|² of the initial trajectory: R is
 relative (the control term starts at ½R), so one value suits velocity- and
-acceleration-controlled pens and any canvas size. Each iteration:
+acceleration-controlled pens and any canvas size (q and R are the parameters metric_weight and
+control_weight). Each iteration:
 
 1. a_i = ∂J/∂x_i = J_penᵀ (q ∂ε/∂p_i + barrier), b_i = R' u_i dt.
 2. The LQ descent direction ζ = (z, v): min Σ aᵀz + bᵀv + ½ zᵀQ_n z + ½ vᵀR_n v with
@@ -34,7 +35,7 @@ and integrated with its own ``step`` in Python.
 from __future__ import annotations
 
 import time
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -126,7 +127,7 @@ class _ErgodicCost:
 
     def __init__(self, problem, params, model: _Model, R_abs: float):
         self.erg = kn.ErgodicTerm(problem.basis, problem.phik, midpoints=True)
-        self.q, self.R = params.q, R_abs
+        self.q, self.R = params.metric_weight, R_abs
         self.wb = params.barrier_weight
         Lx, Ly = problem.size
         self.border = Border(Lx, Ly, params.barrier_margin * Lx, params.barrier_margin * Ly)
@@ -175,13 +176,15 @@ class PTO(Controller):
 
     name = "pto"
     saturates = False
+    renamed_params: ClassVar[dict[str, str]] = {"q": "metric_weight", "R": "control_weight", "init_speed": "pen_speed"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
         iterations: int = Field(100, ge=0, le=100_000, description="at most this many descent steps")
-        q: float = Field(1.0, gt=0, description="weight on the ergodic metric ε in J")
-        R: float = Field(1e-3, ge=0, description="control weight, relative: J's control term ½∫uᵀR'u dt with "
-                         "R' = R / (T ū²), ū² the initial trajectory's mean |u|², so it starts at ½R")
+        metric_weight: float = Field(1.0, gt=0, description="q: weight on the ergodic metric ε in J")
+        control_weight: float = Field(1e-3, ge=0, description="R: control weight, relative: J's control term "
+                                      "½∫uᵀR'u dt with R' = R / (T ū²), ū² the initial trajectory's mean |u|², "
+                                      "so it starts at ½R")
         armijo_alpha: float = Field(0.1, gt=0, lt=1, description="Armijo sufficient-decrease fraction")
         armijo_beta: float = Field(0.5, gt=0, lt=1, description="Armijo backtracking factor for γ")
         max_backtracks: int = Field(40, ge=1, le=200, description="line-search trials per iteration before stopping")
@@ -196,7 +199,7 @@ class PTO(Controller):
             "sweep", description="initial pen path: 'sweep' (a greedy constant-speed ergodic sweep, the "
             "CFEC law, after a straight lead-in in a seeded direction) or 'lissajous' (a Lissajous "
             "figure over the canvas); either is then fitted to the dynamics")
-        init_speed: float = Field(0.2, gt=0, description="'sweep': pen speed of the initial path, m/s")
+        pen_speed: float = Field(0.2, gt=0, description="'sweep': pen speed of the initial path, m/s")
         init_frequency: float = Field(0.5, gt=0, description="'lissajous': x frequency, Hz")
         init_margin: float = Field(0.03, ge=0, lt=0.5, description="initial path stays this fraction of the canvas away from the border")
         init_iterations: int = Field(10, ge=1, le=1000, description="Gauss-Newton steps fitting the initial path to a nonlinear model (linear: one exact step)")
@@ -211,11 +214,11 @@ class PTO(Controller):
             lo, hi = pr.init_margin * L, (1 - pr.init_margin) * L
             angle = rng.uniform(0, 2 * np.pi)
             # The seed picks the first stroke: a straight lead-in of 5 % of the canvas.
-            lead = int(np.ceil(0.05 * min(L) / (pr.init_speed * problem.dt)))
+            lead = int(np.ceil(0.05 * min(L) / (pr.pen_speed * problem.dt)))
             terms = kn.SweepTerms(np.ascontiguousarray(problem.phik, float), b.lam, b.wx, b.wy, b.hx, b.hy)
-            ref = kn.greedy_sweep(np.clip(p0, lo, hi), problem.steps, problem.dt, pr.init_speed, lo, hi,
+            ref = kn.greedy_sweep(np.clip(p0, lo, hi), problem.steps, problem.dt, pr.pen_speed, lo, hi,
                                   terms, np.array([np.cos(angle), np.sin(angle)]), lead)
-            return ref, {"initial": "sweep", "initial_speed": pr.init_speed}
+            return ref, {"initial": "sweep", "initial_speed": pr.pen_speed}
         # A Lissajous figure through the start point that starts at rest (time warp).
         ratio = float(rng.uniform(0.55, 0.85))
         flip = rng.random(2) < 0.5
@@ -321,7 +324,7 @@ class PTO(Controller):
         u_rms2 = float(np.mean(np.sum(u * u, axis=1)))
         if not np.isfinite(u_rms2) or u_rms2 <= 1e-24:
             u_rms2 = 1.0  # a pen at rest gives no scale: take the weights as absolute
-        R_abs = pr.R / (problem.duration * u_rms2)
+        R_abs = pr.control_weight / (problem.duration * u_rms2)
         diag2 = float(np.sum(L * L))
         cost = _ErgodicCost(problem, pr, model, R_abs)
         log = {"cost": [], "metric": [], "step": [], "directional_derivative": []}

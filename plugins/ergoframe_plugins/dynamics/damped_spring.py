@@ -1,9 +1,12 @@
-"""A controlled mass dragging the drawing mass through a lightly damped spring (DESIGN.md §3).
+"""A controlled mass dragging the drawing mass through a lightly damped spring (docs/design.md,
+dynamics models).
 
 q̈ = u,  p̈ = (k (q − p) + c (q̇ − ṗ)) / m.  State (qx, qy, qvx, qvy, px, py, pvx, pvy);
 the pen is p.
 """
 from __future__ import annotations
+
+from typing import ClassVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -16,17 +19,18 @@ class DampedSpring(Dynamics):
     state_names = ("qx", "qy", "qvx", "qvy", "px", "py", "pvx", "pvy")
     pen_index = (4, 5)
     pen_velocity_index = (6, 7)
+    renamed_params: ClassVar[dict[str, str]] = {"max_accel": "max_acceleration"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
         mass: float = Field(1.0, gt=0, description="drawing mass m, kg")
         stiffness: float = Field(20.0, gt=0, description="spring constant k, N/m")
         damping: float = Field(1.0, ge=0, description="spring damping c, N·s/m")
-        max_accel: float = Field(1.0, gt=0, description="bound on |u| (q̈), m/s²")
+        max_acceleration: float = Field(1.0, gt=0, description="bound on |u| (q̈), m/s²")
 
     @property
     def u_max(self) -> float:
-        return self.params.max_accel
+        return self.params.max_acceleration
 
     def _A(self) -> np.ndarray:
         k, c, m = self.params.stiffness, self.params.damping, self.params.mass

@@ -1,5 +1,7 @@
-"""The pen as a single or double integrator of the control (DESIGN.md §3)."""
+"""The pen as a single or double integrator of the control (docs/design.md, dynamics models)."""
 from __future__ import annotations
+
+from typing import ClassVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -7,75 +9,63 @@ from pydantic import BaseModel, ConfigDict, Field
 from ergoframe.interfaces import Dynamics
 
 
-class SingleIntegrator(Dynamics):
-    """ṗ = u, |u| ≤ max_speed. State (x, y)."""
+class _Integrators(Dynamics):
+    """p^(order) = u, |u| bounded by the Params field named by ``bound``: a chain of
+    integrators, state (p, ṗ, …) with p first."""
+
+    bound: ClassVar[str] = ""
+
+    @property
+    def u_max(self) -> float:
+        return getattr(self.params, self.bound)
+
+    def f(self, x, u):
+        x = np.asarray(x, dtype=float)
+        return np.concatenate([x[2:self.n], np.asarray(u, dtype=float)])
+
+    def dfdx(self, x, u):
+        return np.eye(self.n, k=2)
+
+    def dfdu(self, x, u):
+        return np.eye(self.n, 2, k=2 - self.n)
+
+    def initial_state(self, pen_xy):
+        return np.concatenate([np.asarray(pen_xy, dtype=float), np.zeros(self.n - 2)])
+
+    def linear_model(self):
+        return self.dfdx(None, None), self.dfdu(None, None)
+
+
+class SingleIntegrator(_Integrators):
+    """ṗ = u, |u| ≤ pen_speed. State (x, y)."""
 
     name = "single_integrator"
     state_names = ("x", "y")
     integrator_order = 1
+    bound = "pen_speed"
+    renamed_params: ClassVar[dict[str, str]] = {"max_speed": "pen_speed"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
-        max_speed: float = Field(0.1, gt=0, description="bound on |u|, m/s")
-
-    @property
-    def u_max(self) -> float:
-        return self.params.max_speed
-
-    def f(self, x, u):
-        return np.asarray(u, dtype=float).copy()
-
-    def dfdx(self, x, u):
-        return np.zeros((2, 2))
-
-    def dfdu(self, x, u):
-        return np.eye(2)
-
-    def initial_state(self, pen_xy):
-        return np.asarray(pen_xy, dtype=float).copy()
-
-    def linear_model(self):
-        return self.dfdx(None, None), self.dfdu(None, None)
+        pen_speed: float = Field(0.1, gt=0, description="bound on |u|: the speed the pen draws at, m/s")
 
     def step(self, x, u, dt):
         return np.asarray(x, dtype=float) + dt * np.asarray(u, dtype=float)
 
 
-class DoubleIntegrator(Dynamics):
-    """p̈ = u, |u| ≤ max_accel. State (x, y, vx, vy)."""
+class DoubleIntegrator(_Integrators):
+    """p̈ = u, |u| ≤ max_acceleration. State (x, y, vx, vy)."""
 
     name = "double_integrator"
     state_names = ("x", "y", "vx", "vy")
     pen_velocity_index = (2, 3)
     integrator_order = 2
+    bound = "max_acceleration"
+    renamed_params: ClassVar[dict[str, str]] = {"max_accel": "max_acceleration"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
-        max_accel: float = Field(1.0, gt=0, description="bound on |u|, m/s²")
-
-    @property
-    def u_max(self) -> float:
-        return self.params.max_accel
-
-    def f(self, x, u):
-        x = np.asarray(x, dtype=float)
-        return np.concatenate([x[2:4], np.asarray(u, dtype=float)])
-
-    def dfdx(self, x, u):
-        A = np.zeros((4, 4))
-        A[0, 2] = A[1, 3] = 1.0
-        return A
-
-    def dfdu(self, x, u):
-        B = np.zeros((4, 2))
-        B[2, 0] = B[3, 1] = 1.0
-        return B
-
-    def initial_state(self, pen_xy):
-        return np.concatenate([np.asarray(pen_xy, dtype=float), np.zeros(2)])
-
-    def linear_model(self):
-        return self.dfdx(None, None), self.dfdu(None, None)
+        max_acceleration: float = Field(1.0, gt=0, description="bound on |u|, m/s²")
 
     def step(self, x, u, dt):
         # Exact for u held constant over the step.
