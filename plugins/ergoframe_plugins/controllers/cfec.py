@@ -25,16 +25,18 @@ class CFEC(Controller):
 
     name = "cfec"
     saturates = True
-    renamed_params: ClassVar[dict[str, str]] = {"cruise_speed": "pen_speed", "damping": "velocity_gain"}
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
-        pen_speed: float = Field(
-            0.5, gt=0, description="second order: the speed the pen settles at, m/s; sets the "
-            "velocity gain c = |B| / pen_speed in u ∝ −(c v + B)")
-        velocity_gain: float = Field(
-            0.0, ge=0, description="second order: a fixed velocity gain c instead, 1/s (the "
-            "published form; 0 = use pen_speed); the pen then settles near |B| / c, which depends on K")
+        pen_speed: float = Field(0.5, gt=0, description=(
+            "second order: the speed the pen settles at, m/s; sets the velocity gain "
+            "c = |B| / pen_speed in u ∝ −(c v + B)"))
+        velocity_gain: float = Field(0.0, ge=0, description=(
+            "second order: a fixed velocity gain c instead, 1/s (the published form; 0 = use "
+            "pen_speed); the pen then settles near |B| / c, which depends on K"))
+
+    # the keys these fields had (old → new), accepted for one release
+    renamed_params: ClassVar[dict[str, str]] = {"cruise_speed": "pen_speed", "damping": "velocity_gain"}
 
     @classmethod
     def unsupported_reason(cls, dynamics):

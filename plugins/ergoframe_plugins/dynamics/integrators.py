@@ -4,20 +4,24 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from ergoframe.interfaces import Dynamics
 
 
-class _Integrators(Dynamics):
-    """p^(order) = u, |u| bounded by the Params field named by ``bound``: a chain of
-    integrators, state (p, ṗ, …) with p first."""
+def _bound(field: str, default: float, description: str) -> type[BaseModel]:
+    """Params with one field: the bound on |u| (its glossary name depends on what u drives)."""
+    return create_model(f"Params_{field}", __config__=ConfigDict(extra="forbid"),
+                        **{field: (float, Field(default, gt=0, description=description))})
 
-    bound: ClassVar[str] = ""
+
+class _Integrators(Dynamics):
+    """p^(order) = u with |u| bounded by the only Params field: state (p, ṗ, …), p first."""
 
     @property
     def u_max(self) -> float:
-        return getattr(self.params, self.bound)
+        (bound,) = self.params.model_dump().values()
+        return bound
 
     def f(self, x, u):
         x = np.asarray(x, dtype=float)
@@ -35,6 +39,15 @@ class _Integrators(Dynamics):
     def linear_model(self):
         return self.dfdx(None, None), self.dfdu(None, None)
 
+    def step(self, x, u, dt):
+        # Exact for u held constant over the step.
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        if self.integrator_order == 1:
+            return x + dt * u
+        p, v = x[:2], x[2:]
+        return np.concatenate([p + v * dt + 0.5 * u * dt * dt, v + u * dt])
+
 
 class SingleIntegrator(_Integrators):
     """ṗ = u, |u| ≤ pen_speed. State (x, y)."""
@@ -42,15 +55,8 @@ class SingleIntegrator(_Integrators):
     name = "single_integrator"
     state_names = ("x", "y")
     integrator_order = 1
-    bound = "pen_speed"
+    Params = _bound("pen_speed", 0.1, "bound on |u|: the speed the pen draws at, m/s")
     renamed_params: ClassVar[dict[str, str]] = {"max_speed": "pen_speed"}
-
-    class Params(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        pen_speed: float = Field(0.1, gt=0, description="bound on |u|: the speed the pen draws at, m/s")
-
-    def step(self, x, u, dt):
-        return np.asarray(x, dtype=float) + dt * np.asarray(u, dtype=float)
 
 
 class DoubleIntegrator(_Integrators):
@@ -60,16 +66,5 @@ class DoubleIntegrator(_Integrators):
     state_names = ("x", "y", "vx", "vy")
     pen_velocity_index = (2, 3)
     integrator_order = 2
-    bound = "max_acceleration"
+    Params = _bound("max_acceleration", 1.0, "bound on |u|, m/s²")
     renamed_params: ClassVar[dict[str, str]] = {"max_accel": "max_acceleration"}
-
-    class Params(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        max_acceleration: float = Field(1.0, gt=0, description="bound on |u|, m/s²")
-
-    def step(self, x, u, dt):
-        # Exact for u held constant over the step.
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        p, v = x[:2], x[2:]
-        return np.concatenate([p + v * dt + 0.5 * u * dt * dt, v + u * dt])
