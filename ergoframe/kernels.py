@@ -9,9 +9,14 @@ Rounding. The controllers' figures (``ergoframe reproduce``) are reproduced bit 
 chaotic pen path amplifies any change in the order of floating-point operations, so each kernel
 keeps the arithmetic its callers had and states its fastmath flags: a numba function without
 them inherits the flags of whichever caller compiles it first, which made the rounding depend
-on which controller ran first after a cache was cleared. The recurrence therefore comes in two
-flavours that differ in the last bit: :func:`chebyshev`, contracted (one fused multiply-add per
-step; what CFEC and PTO were tuned with), and :func:`chebyshev_plain` (what E-iSAC was).
+on which controller ran first after a cache was cleared. The recurrence (:func:`recurrence`,
+written once) therefore comes in two flavours that differ in the last bit: :func:`chebyshev`,
+contracted (one fused multiply-add per step; what CFEC and PTO were tuned with), and plain in
+:func:`trig_rows` (what E-iSAC was).
+
+Speed. An array handed to a numba call costs a reference count in and out, which in the inner
+loops costs more than the arithmetic: kernels take rows of 2-D tables by index rather than row
+views, take small argument groups, and the leaf helpers of inner loops are inlined.
 """
 from __future__ import annotations
 
@@ -21,20 +26,18 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "chebyshev", "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient",
-           "CfecLaw", "cfec_run", "barrier", "mirror", "outside", "reflect_pen"]
+__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "CfecLaw", "recurrence", "chebyshev",
+           "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient", "cfec_run", "barrier",
+           "mirror", "outside", "reflect_pen"]
 
 FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
 _kernel = numba.njit(cache=True, fastmath=False)
 _fast_kernel = numba.njit(cache=True, fastmath=FAST)
-# Leaf helpers of the inner loops are inlined into their callers (numba IR, one level deep: an
-# inlined function never calls another one). Every array handed to a call costs a reference
-# count in and out, which in these loops costs more than the arithmetic. Inlined code takes
-# the caller's fastmath flags, so only callers without flags use them, except `_recurrence`,
-# which is inlined into one kernel per flavour on purpose.
+# Leaf helpers of inner loops, inlined into their callers (numba IR, one level deep: an inlined
+# function never calls another inlined one, which numba's SSA pass mishandles). Inlined code
+# takes the caller's fastmath flags, so only callers without flags use them, except
+# `recurrence`, which is inlined into one kernel per flavour on purpose.
 _leaf = numba.njit(fastmath=False, inline="always")
-# Small helpers of the inner loops are inlined into their callers (a call would take a reference
-# to every array argument); only plain callers use them, so the flags stay plain.
 MAX_MIRRORS = 16  # beyond this many widths outside, reflection folds in one step
 
 
@@ -89,23 +92,27 @@ class Border(NamedTuple):
 
 
 # -- trig rows ------------------------------------------------------------------------------
-# Everything works on rows of 2-D tables (H, K) by index: a row view would take a reference to
-# the table at every point.
 @numba.njit(inline="always")
-def _recurrence(c1, s1, K, C, S, j):
-    # cos((k+1)θ) = 2 cos θ cos kθ − cos((k−1)θ), likewise sin; compiled with the caller's flags
-    C[j, 0], S[j, 0] = 1.0, 0.0
+def recurrence(tx, ty, K, CX, SX, CY, SY, j):
+    """cos(k t), sin(k t) for k < K into row j of the tables, for t = tx (CX, SX) and t = ty
+    (CY, SY): cos((k+1)t) = 2 cos t cos kt − cos((k−1)t), likewise sin. Both axes in one loop
+    (four independent chains: the recurrence is latency-bound). Inlined: it takes the fastmath
+    flags of the kernel it is compiled into."""
+    cx1, sx1, cy1, sy1 = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
+    CX[j, 0], SX[j, 0], CY[j, 0], SY[j, 0] = 1.0, 0.0, 1.0, 0.0
     if K > 1:
-        C[j, 1], S[j, 1] = c1, s1
+        CX[j, 1], SX[j, 1], CY[j, 1], SY[j, 1] = cx1, sx1, cy1, sy1
     for k in range(2, K):
-        C[j, k] = 2.0 * c1 * C[j, k - 1] - C[j, k - 2]
-        S[j, k] = 2.0 * c1 * S[j, k - 1] - S[j, k - 2]
+        CX[j, k] = 2.0 * cx1 * CX[j, k - 1] - CX[j, k - 2]
+        SX[j, k] = 2.0 * cx1 * SX[j, k - 1] - SX[j, k - 2]
+        CY[j, k] = 2.0 * cy1 * CY[j, k - 1] - CY[j, k - 2]
+        SY[j, k] = 2.0 * cy1 * SY[j, k - 1] - SY[j, k - 2]
 
 
 @_fast_kernel
-def chebyshev(theta, K, C, S, j):
-    """cos(kθ) into C[j] and sin(kθ) into S[j] for k < K (contracted flavour)."""
-    _recurrence(math.cos(theta), math.sin(theta), K, C, S, j)
+def chebyshev(tx, ty, K, CX, SX, CY, SY, j):
+    """:func:`recurrence` in the contracted flavour (CFEC, PTO)."""
+    recurrence(tx, ty, K, CX, SX, CY, SY, j)
 
 
 @_kernel
@@ -115,10 +122,7 @@ def trig_rows(P, w1x, w1y, T):
     CX, SX, CY, SY = T
     K = CX.shape[1]
     for j in range(P.shape[0]):
-        tx = w1x * P[j, 0]
-        ty = w1y * P[j, 1]
-        _recurrence(math.cos(tx), math.sin(tx), K, CX, SX, j)
-        _recurrence(math.cos(ty), math.sin(ty), K, CY, SY, j)
+        recurrence(w1x * P[j, 0], w1y * P[j, 1], K, CX, SX, CY, SY, j)
 
 
 # -- F_k, c_k, ε ----------------------------------------------------------------------------
@@ -216,8 +220,7 @@ def cfec_run(law, c, Lx, Ly, dt, state, acc, i0, i1, out):
     px, py, vx, vy = state[0], state[1], state[2], state[3]
     for i in range(i0, i1):
         xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
-        chebyshev(wx[1] * px if K > 1 else 0.0, K, T.cx, T.sx, 0)
-        chebyshev(wy[1] * py if K > 1 else 0.0, K, T.cy, T.sy, 0)
+        chebyshev(wx[1] * px if K > 1 else 0.0, wy[1] * py if K > 1 else 0.0, K, T.cx, T.sx, T.cy, T.sy, 0)
         t = (i + 1) * dt
         for b in range(K):
             syw[b] = sy[b] * wy[b]

@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ergoframe.kernels import (BasisArrays, Border, Trig, _recurrence, add_F, barrier, chebyshev, epsilon,
-                               field_gradient, outside, reflect_pen, sum_F, trig_rows)
+from ergoframe.kernels import (BasisArrays, Border, Trig, add_F, barrier, chebyshev, epsilon, field_gradient,
+                               outside, recurrence, reflect_pen, sum_F, trig_rows)
 from ergoframe.linalg import affine
 
 _kernel = numba.njit(cache=True, fastmath=False)
@@ -339,8 +339,7 @@ def descent(d, ip, iv, X, j, U, k):
     _, _, wx, wy, w1x, w1y = basis
     cx, sx, cy, sy = pt
     K = Mn.shape[0]
-    chebyshev(w1x * X[j, ip[0]], K, cx, sx, 0)
-    chebyshev(w1y * X[j, ip[1]], K, cy, sy, 0)
+    chebyshev(w1x * X[j, ip[0]], w1y * X[j, ip[1]], K, cx, sx, cy, sy, 0)
     bx, by = field_gradient(Mn, cx, sx, cy, sy, 0, wx, wy, col)
     nb = math.sqrt(bx * bx + by * by)
     if not nb > 1e-300:
@@ -414,8 +413,5 @@ def remember_linear(mem, S_past, x):
     inv_h, w1x, w1y, ip, pt = mem
     CX, SX, CY, SY = pt
     K = S_past.shape[0]
-    tx = w1x * x[ip[0]]
-    ty = w1y * x[ip[1]]
-    _recurrence(math.cos(tx), math.sin(tx), K, CX, SX, 0)
-    _recurrence(math.cos(ty), math.sin(ty), K, CY, SY, 0)
+    recurrence(w1x * x[ip[0]], w1y * x[ip[1]], K, CX, SX, CY, SY, 0)
     add_F(S_past, CX, CY, 0, inv_h)

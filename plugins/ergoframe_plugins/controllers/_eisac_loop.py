@@ -3,10 +3,10 @@
 :func:`run_periods` is one function with two ways to run: compiled (numba) on a
 :class:`~._eisac_kernels.LinearModel`, or as plain Python (``run_periods.py_func``) on a
 :class:`PythonModel` that calls the dynamics plugin. What differs between models goes
-through six small functions — predict, sensitivity, curve, refresh, advance, remember — that
-call the model's method in Python and have a compiled overload for the linear model; the
-loop, the action search and the execution are shared. The numerical work of a period (the
-cost, its gradient, the action curve) is compiled in both cases.
+through a few small functions (predict, sensitivity, curve, refresh, nominal, advance,
+remember) that call the model's method in Python and have a compiled overload for the linear
+model; the loop, the action search and the execution are shared. The numerical work of a
+period (the cost, its gradient, the action curve) is compiled in both cases.
 """
 from __future__ import annotations
 

@@ -38,8 +38,7 @@ def _ck(pen, M, w1x, w1y, ihx, ihy):
     cx = np.empty((1, K)); sx = np.empty((1, K)); cy = np.empty((1, K)); sy = np.empty((1, K))
     for j in range(M):
         px, py = _point(pen, j, n)
-        chebyshev(w1x * px, K, cx, sx, 0)
-        chebyshev(w1y * py, K, cy, sy, 0)
+        chebyshev(w1x * px, w1y * py, K, cx, sx, cy, sy, 0)
         add_outer(acc, cx, cy, 0)
     for a in range(K):
         for b in range(K):
@@ -58,8 +57,7 @@ def _grad(pen, M, Wh, w1x, w1y, wx, wy):
     col = np.empty(K)
     for j in range(M):
         px, py = _point(pen, j, n)
-        chebyshev(w1x * px, K, cx, sx, 0)
-        chebyshev(w1y * py, K, cy, sy, 0)
+        chebyshev(w1x * px, w1y * py, K, cx, sx, cy, sy, 0)
         gx, gy = field_gradient(Wh, cx, sx, cy, sy, 0, wx, wy, col)
         if j < n:
             g[j, 0] += gx

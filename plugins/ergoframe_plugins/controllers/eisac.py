@@ -13,8 +13,9 @@ by Prabhakar et al. (WAFR 2016); docs/design.md, E-iSAC. Every sampling period t
    drops, u* saturated to |u| ≤ dynamics.u_max, inserted into the schedule; repeat a few
    times per period ("iterative"), then execute the first t_s of the schedule.
 
-Linear models (``Dynamics.linear_model()``) run entirely compiled; any other model that
-provides f, ∂f/∂x and ∂f/∂u runs through a Python loop around the same compiled kernels.
+One receding-horizon loop (``_eisac_loop.run_periods``) serves every model: linear models
+(``Dynamics.linear_model()``) run it compiled; any other model that provides f, ∂f/∂x and
+∂f/∂u runs it as Python, around the same compiled cost kernels.
 The pen is reflected at the canvas border (never clamped) and a light barrier keeps it off.
 
 Where this departs from the textbook form, and why (measured on the canvas profile):
