@@ -1,4 +1,4 @@
-"""The ergodic core against hand-computed cases (DESIGN.md §2)."""
+"""The ergodic core against hand-computed cases (docs/design.md, the ergodic metric)."""
 import numpy as np
 import pytest
 
