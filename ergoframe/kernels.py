@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-__all__ = ["FAST", "BasisArrays", "FeedbackTerms", "Trig", "Border", "CfecLaw", "recurrence", "chebyshev",
+__all__ = ["FAST", "as_plain", "BasisArrays", "FeedbackTerms", "Trig", "Border", "CfecLaw", "recurrence", "chebyshev",
            "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient", "cfec_run", "barrier",
            "mirror", "outside", "reflect_pen"]
 
@@ -42,6 +42,12 @@ MAX_MIRRORS = 16  # beyond this many widths outside, reflection folds in one ste
 
 
 # -- argument groups ----------------------------------------------------------------------
+def as_plain(t):
+    """A named tuple, nested ones included, as plain tuples of the same layout: numba dispatches
+    a call from Python about twice as fast with those (a Python loop around compiled kernels)."""
+    return tuple(as_plain(v) if isinstance(v, tuple) else v for v in t)
+
+
 class BasisArrays(NamedTuple):
     """A :class:`~ergoframe.basis.Basis` as the kernels take it."""
 

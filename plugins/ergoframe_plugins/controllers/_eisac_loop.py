@@ -19,10 +19,9 @@ from numba import types
 from numba.extending import overload
 
 from ergoframe.interfaces import Dynamics
-from ergoframe.kernels import Trig
 
 from . import _eisac_kernels as kern
-from ._eisac_kernels import COST_NONFINITE, NONFINITE, OK, Work
+from ._eisac_kernels import COST_NONFINITE, NONFINITE, OK
 
 
 class Search(NamedTuple):
@@ -181,17 +180,18 @@ def run_periods(model, cost, search, carry, i0, i1):
     """
     state, S_past, sched, mask, stats, xs, us = carry
     N, w, steps, H, window, actions, L0, omega, max_backtracks, zero_nominal, feedback, r, gamma, u_max, fill = search
-    Q = cost.Q
+    _, phik, Q, _, _, _, _, _ = cost  # a Cost, or the same layout as plain tuples
     fc, ex, mem = parts(model)
     n = state.shape[0]
     m = sched.shape[1]
-    K = cost.phik.shape[0]
+    K = phik.shape[0]
     X = np.empty((H + 1, n))
     P = np.empty((H, 2))
     Xc = np.empty((H + 1, n))
     Pc = np.empty((H, 2))
-    ws = Work(Trig(np.empty((H, K)), np.empty((H, K)), np.empty((H, K)), np.empty((H, K))),
-              np.empty((K, K)), np.empty((K, K)), np.empty(K))
+    # a Work as plain tuples (see as_plain): run as Python, this loop hands it to every cost call
+    ws = ((np.empty((H, K)), np.empty((H, K)), np.empty((H, K)), np.empty((H, K))),
+          np.empty((K, K)), np.empty((K, K)), np.empty(K))
     G = np.empty((H, 2))
     GV = np.empty((H, 2))
     V = np.empty((H, m))
@@ -233,10 +233,8 @@ def run_periods(model, cost, search, carry, i0, i1):
                 j1 = min(H, j0 + L)
                 Uc[:, :] = sched
                 maskc[:] = mask
-                for j in range(j0, j1):
-                    for b in range(m):
-                        Uc[j, b] = Ustar[tau, b]
-                    maskc[j] = 1
+                Uc[j0:j1, :] = Ustar[tau]
+                maskc[j0:j1] = 1
                 predict(fc, i, state, Uc, maskc, Xc, Pc, Flc, Ureal)
                 Jc = kern.horizon_cost(Pc, w, S_past, n_past, cost, ws)
                 Jc += qn * kern.speed_cost(Xc, cost, GV, False)
@@ -263,9 +261,9 @@ def run_periods(model, cost, search, carry, i0, i1):
                     nominal(fc, xe, 0, ue, 0)
                 sched[j, 0] = ue[0, 0]
                 sched[j, 1] = ue[0, 1]
+            us[i, :] = sched[j]
             nu = 0.0
             for b in range(m):
-                us[i, b] = sched[j, b]
                 nu += sched[j, b] * sched[j, b]
             if u_max > 0.0 and math.sqrt(nu) >= u_max * (1.0 - 1e-9):
                 stats[2] += 1
@@ -273,8 +271,7 @@ def run_periods(model, cost, search, carry, i0, i1):
             if not advance(ex, state, sched, j):
                 return NONFINITE, i + 1
             i += 1
-            for a in range(n):
-                xs[i, a] = state[a]
+            xs[i, :] = state
             remember(mem, S_past, state)
         # Shift the schedule: what is left becomes the next nominal, `fill` after it.
         sched[: H - steps, :] = sched[steps:, :].copy()

@@ -48,7 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from ergoframe.errors import PlanningError, ProfileError
 from ergoframe.interfaces import Controller, Dynamics, Plan
-from ergoframe.kernels import BasisArrays, Border
+from ergoframe.kernels import BasisArrays, Border, as_plain
 
 from . import _eisac_kernels as kern
 from ._eisac_loop import Carry, PythonModel, Search, run_periods
@@ -284,8 +284,9 @@ class EISAC(Controller):
             fill = np.zeros(m)
         vref = self.soft_speed_limit(p, basis.size)
         arrays = BasisArrays.of(basis)
-        cost = kern.Cost(arrays, phik, p.metric_weight, Border(Lx, Ly, p.barrier_margin * Lx, p.barrier_margin * Ly),
-                         p.barrier_weight, iv, vref, p.speed_weight)
+        cost = as_plain(kern.Cost(arrays, phik, p.metric_weight,
+                                  Border(Lx, Ly, p.barrier_margin * Lx, p.barrier_margin * Ly),
+                                  p.barrier_weight, iv, vref, p.speed_weight))
         feedback = p.nominal == "descent"
         search = Search(N, w, S_steps, H, W, p.actions, L, p.backtrack, p.max_backtracks, p.nominal == "zero",
                         feedback, p.control_weight, p.gamma, u_lim, fill)
