@@ -24,7 +24,7 @@ def drawing(n: int):
     """A real 6000-sample CFEC pen path (portrait, canvas 0.4 × 0.3 m), via the core."""
     prof = {"name": "bench", "backend": {"name": "canvas"}, "canvas": {"width": 0.4, "height": 0.3},
             "pen": {"width": 0.003}, "draw": {"duration": n * 0.01, "dt": 0.01, "coefficients": 40},
-            "dynamics": {"single_integrator": {"max_speed": 0.2}}}
+            "dynamics": {"single_integrator": {"pen_speed": 0.2}}}
     t, xy = canvas_plan(prof)
     return t[:n], xy[:n]
 
