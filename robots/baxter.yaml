@@ -1,5 +1,5 @@
 # Baxter's right arm drawing with a whiteboard marker on a vertical 0.4 × 0.3 m board
-# (DESIGN.md §5). Joint commands go to a JSON Lines file in the run directory; for a real
+# (docs/design.md §5). Joint commands go to a JSON Lines file in the run directory; for a real
 # robot set transport to {name: ros} (docs/baxter.md).
 name: baxter
 description: Rethink Baxter, right arm, whiteboard marker on a vertical board (Pinocchio IK + Ruckig stream).
@@ -13,7 +13,7 @@ backend:
       up: [0.0, 0.0, 1.0]
     pen_length: 0.12            # marker tip past right_gripper along its z, m
     pen_lift: 0.03              # pen-up height, m
-    pen_speed: 0.05             # touch-down and lift speed, m/s
+    approach_speed: 0.05        # touch-down and lift speed, m/s
     # position_limits / max_velocity: the URDF's unless narrowed here (7 values, s0 … w2).
     # No published acceleration / jerk limits exist: these are deliberately moderate
     # (MoveIt's Baxter config uses 1 rad/s² for planning; the drawing needs a few).
@@ -26,7 +26,7 @@ backend:
     start_posture: [-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17]  # pen 15 cm before the board centre
     transport: {name: file, params: {}}
 canvas: {width: 0.4, height: 0.3}   # the board's drawing area, metres
-pen: {width: 0.003}                 # 3 mm whiteboard marker
+pen: {width: 0.003, speed: 0.2}     # 3 mm whiteboard marker at 0.2 m/s: 12 m of line in 60 s, ink coverage ≈ 0.3
 draw:
   controller: cfec
   dynamics: single_integrator
@@ -36,5 +36,3 @@ draw:
   sample: portrait
   contrast: auto
   seed: 0
-dynamics:
-  single_integrator: {pen_speed: 0.2}    # m/s: 12 m of line in 60 s, ink coverage ≈ 0.3

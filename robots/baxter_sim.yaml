@@ -1,10 +1,10 @@
 # Baxter's right arm drawing the portrait on a vertical board in a PyBullet simulation
-# (DESIGN.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
+# (docs/design.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
 # position-controlled joints at 300 Hz physics; ink is left where the simulated tip touches
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in BaxterSimParams (baxter_sim/backend.py).
 #
-# The drawing: DESIGN.md §2 measured a recognisable face at ~360 canvas widths of line with a
+# The drawing: docs/design.md §2 measured a recognisable face at ~360 canvas widths of line with a
 # pen 1/512 of the width; this draws ~400 widths with a pen ~1/700 of the width: a 25 × 30 cm
 # portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes of planned drawing (~100 m of
 # line). A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm) draws smooth
@@ -25,7 +25,7 @@ backend:
       up: [0.0, 0.0, 1.0]
     pen_length: 0.12            # pen tip past right_gripper along its z, m
     pen_lift: 0.03
-    pen_speed: 0.05
+    approach_speed: 0.05
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²
     max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]  # rad/s³
     control_rate: 100           # Hz
@@ -47,7 +47,7 @@ backend:
     frames: 0                   # > 0 writes animation.gif with that many frames
     camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
 canvas: {width: 0.25, height: 0.3}
-pen: {width: 0.00035}           # 0.35 mm fineliner: ~100 m of line, ink coverage ≈ 0.5
+pen: {width: 0.00035, speed: 0.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
 draw:
   controller: cfec
   dynamics: double_integrator
@@ -59,8 +59,5 @@ draw:
   seed: 0
 dynamics:
   double_integrator: {max_acceleration: 3.0}    # m/s²
-  single_integrator: {pen_speed: 0.2}    # m/s
 controllers:
-  cfec: {pen_speed: 0.2}    # m/s, the pen speed the plan settles at
-  eisac: {speed_limit: 0.2}
-  pto: {pen_speed: 0.2}
+  eisac: {speed_margin: 1.0}   # soft speed limit = pen.speed itself

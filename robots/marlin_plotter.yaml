@@ -29,7 +29,7 @@ backend:
     comment: ";"
     max_deviation: 0.1
 canvas: {width: 0.18, height: 0.20}   # metres; fitted 1:1 inside the margins
-pen: {width: 0.0004}
+pen: {width: 0.0004, speed: 0.34}    # m/s of planned path
 draw:
   controller: cfec
   dynamics: single_integrator
@@ -40,8 +40,5 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {pen_speed: 0.34}
   double_integrator: {max_acceleration: 200.0}
   damped_spring: {max_acceleration: 200.0}
-controllers:
-  cfec: {pen_speed: 0.34}   # second order: the speed the pen settles at, m/s

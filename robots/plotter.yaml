@@ -28,7 +28,7 @@ backend:
     comment: ";"
     max_deviation: 0.1             # mm
 canvas: {width: 0.19, height: 0.277}   # metres: the sheet inside the margins, drawn 1:1
-pen: {width: 0.0004}                  # 0.4 mm fineliner
+pen: {width: 0.0004, speed: 0.45}     # 0.4 mm fineliner; m/s of planned path (not the plotter's speed)
 draw:
   controller: cfec
   dynamics: single_integrator
@@ -39,8 +39,5 @@ draw:
   contrast: auto
   seed: 0
 dynamics:
-  single_integrator: {pen_speed: 0.45}     # m/s of planned path (not the plotter's speed)
   double_integrator: {max_acceleration: 200.0}
   damped_spring: {max_acceleration: 200.0}
-controllers:
-  cfec: {pen_speed: 0.45}   # second order: the speed the pen settles at, m/s

@@ -44,9 +44,9 @@ from __future__ import annotations
 from typing import Any, ClassVar, Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ergoframe.errors import PlanningError, ProfileError
+from ergoframe.errors import PlanningError, ProfileError, deprecated
 from ergoframe.interfaces import Controller, Dynamics, Plan
 from ergoframe.kernels import BasisArrays, Border, as_plain
 
@@ -135,6 +135,14 @@ class EISAC(Controller):
             "(prediction_step 0.01, sampling_period 0.02, horizon 0.1, action_duration "
             "0.05, speed_weight 1) for every field not set explicitly")
 
+        @field_validator("speed_limit")
+        @classmethod
+        def _speed_limit_is_deprecated(cls, v):
+            if v is not None:
+                deprecated(f"eisac: 'speed_limit' ({v:g} m/s) is deprecated: use 'speed_margin', the soft "
+                           "limit as a multiple of pen_speed (the profile's pen.speed)")
+            return v
+
         @model_validator(mode="after")
         def _check_overrides(self):
             base = self.model_dump(exclude={"for_dynamics"})
@@ -170,7 +178,9 @@ class EISAC(Controller):
         if p.speed_limit is not None:
             return p.speed_limit
         if p.pen_speed is not None:
-            return p.speed_margin * p.pen_speed
+            # The product as the profile's decimals mean it: 1.2 × 0.75 is 0.9, not
+            # 0.8999999999999999 (a receding-horizon plan is chaotic and amplifies one ulp).
+            return float(f"{p.speed_margin * p.pen_speed:.12g}")
         return SPEED_DIAGONALS * float(np.hypot(*size))
 
     @staticmethod

@@ -12,7 +12,7 @@ name: unicycle_bot
 description: Forward-only differential-drive pen carrier on A4 (example third-party plugin)
 backend: {name: canvas}
 canvas: {width: 0.21, height: 0.297}
-pen: {width: 0.0003}            # a 0.3 mm fineliner: ink coverage ≈ 0.3 over ~62 m of path
+pen: {width: 0.0003, speed: 0.1}   # a 0.3 mm fineliner at the cart's 0.1 m/s: ink coverage ≈ 0.3 over ~62 m of path
 draw:
   controller: eisac
   dynamics: unicycle
@@ -21,7 +21,7 @@ draw:
   coefficients: 40
   sample: letter
 dynamics:
-  unicycle: {max_speed: 0.1, max_turn_rate: 8.0, heading: 1.5708}
+  unicycle: {max_turn_rate: 8.0, heading: 1.5708}   # forward speed limit: pen.speed
 controllers:
   eisac:
     # Rolling by default: at rest the heading does not move the pen, so no action would turn it.
