@@ -113,7 +113,7 @@ def _bad_inputs(tmp_path):
     (tmp_path / "a_file").write_text("in the way")
     canvas = (ROOT / "robots" / "canvas.yaml").read_text()
     (tmp_path / "wrongtype.yaml").write_text(canvas.replace("duration: 120", "duration: soon"))
-    (tmp_path / "negative.yaml").write_text(canvas.replace("single_integrator: {pen_speed: 0.75}", "single_integrator: {pen_speed: -2}"))
+    (tmp_path / "negative.yaml").write_text(canvas.replace("speed: 0.75}", "speed: -2}"))
     (tmp_path / "unknownkey.yaml").write_text(canvas + "colour: red\n")
     (tmp_path / "notyaml.yaml").write_text("name: [unclosed\n")
     return [
@@ -126,7 +126,7 @@ def _bad_inputs(tmp_path):
         (["--dynamics", "single_integrater"], 2, ["unknown dynamics", "Did you mean 'single_integrator'"]),
         (["--robot", "baxtr_unknown"], 2, ["unknown robot 'baxtr_unknown'", "canvas"]),
         (["--robot", tmp_path / "wrongtype.yaml"], 1, ["wrongtype.yaml", "'draw.duration'", "'soon'"]),
-        (["--robot", tmp_path / "negative.yaml"], 1, ["'dynamics.single_integrator.pen_speed'", "greater than 0", "-2"]),
+        (["--robot", tmp_path / "negative.yaml"], 1, ["'pen.speed'", "greater than 0", "-2"]),
         (["--robot", tmp_path / "unknownkey.yaml"], 1, ["unknownkey.yaml", "'colour'", "not a known field"]),
         (["--robot", tmp_path / "notyaml.yaml"], 1, ["notyaml.yaml", "not valid YAML"]),
         (["--robot", tmp_path / "nofile.yaml"], 1, ["nofile.yaml", "no such robot profile"]),
