@@ -21,10 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.interfaces import Job, Problem
-from ergoframe.profile import load_profile
+from ergoframe.profile import build, load_profile
 from ergoframe.rundir import RunDir
 from ergoframe.target import Target, load_sample
 
@@ -39,14 +38,14 @@ def main() -> None:
     prof = load_profile("baxter_sim")
     target = Target.from_grey(load_sample("portrait"), prof.size, "sample:portrait", prof.draw.contrast)
     basis = Basis(prof.draw.coefficients, prof.size)
-    dyn = registry.load("dynamics", prof.draw.dynamics)(**prof.dynamics.get(prof.draw.dynamics, {}))
-    ctl = registry.load("controller", prof.draw.controller)(**prof.controllers.get(prof.draw.controller, {}))
+    dyn = build("dynamics", prof.draw.dynamics, prof)
+    ctl = build("controller", prof.draw.controller, prof)
     start = np.asarray(prof.draw.start) * np.asarray(prof.size)
     problem = Problem(basis=basis, phik=target.phi_k(basis), duration=args.duration, dt=prof.draw.dt,
                       x0=dyn.initial_state(start))
     plan = ctl.plan(problem, dyn)
     job = Job(profile=prof, target=target, problem=problem, controller=prof.draw.controller, dynamics=dyn)
-    backend = registry.load("backend", "baxter_sim")(**prof.backend.params)
+    backend = build("backend", "baxter_sim", prof)
 
     walls, sims, totals, loads = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:

@@ -21,7 +21,7 @@ import numpy as np
 from ergoframe import registry
 from ergoframe.basis import Basis
 from ergoframe.interfaces import Problem
-from ergoframe.profile import load_profile
+from ergoframe.profile import build, load_profile
 from ergoframe.target import Target, render_text
 
 
@@ -29,8 +29,8 @@ def setup(dyn_name: str):
     prof = load_profile("canvas")
     size = prof.size
     target = Target.from_grey(render_text("N", aspect=size[0] / size[1]), size, "text:N", "auto")
-    dyn = registry.load("dynamics", dyn_name)(**prof.dynamics.get(dyn_name, {}))
-    return prof, size, target, dyn, dict(prof.controllers.get("eisac", {}))
+    dyn = build("dynamics", dyn_name, prof)
+    return prof, size, target, dyn, prof.plugin_params("controller", "eisac")
 
 
 def run(size, target, dyn, params, K, duration, dt, repeats):

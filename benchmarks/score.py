@@ -53,14 +53,14 @@ def main() -> None:
     portrait = load_sample("portrait")
     tgt = Target.from_grey(portrait, size, "sample:portrait")
     b = Basis(50, size)
-    dyn = registry.load("dynamics", "single_integrator")(max_speed=0.75)
+    dyn = registry.load("dynamics", "single_integrator")(pen_speed=0.75)
     pb = Problem(basis=b, phik=tgt.phi_k(b), duration=120.0, dt=0.002,
                  x0=dyn.initial_state(np.array([0.5, 0.5]) * np.array(size)), target=tgt.density)
 
     print("planner   plan [s] (median, min)   strokes   pen lifts")
     plans = {}
     for name in ("cfec", "classic", "salient"):
-        ctl = registry.load("controller", name)(**({"cruise_speed": 0.75} if name == "cfec" else {}))
+        ctl = registry.load("controller", name)(**({"pen_speed": 0.75} if name == "cfec" else {}))
         ctl.plan(pb, dyn)  # compile / load the numba kernels
         med, best = timed(lambda: plans.__setitem__(name, ctl.plan(pb, dyn)), max(1, a.repeat // 2))
         info = plans[name].info
