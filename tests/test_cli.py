@@ -197,7 +197,7 @@ def test_huge_image_is_downsampled_in_bounded_memory(tmp_path):
 
 
 def _recompute_metric(run: Path) -> float:
-    """ε from trajectory.csv and target.png with the DESIGN.md formulas, written out here
+    """ε from trajectory.csv and target.png with the formulas of docs/design.md §2, written out here
     without ergoframe's basis module."""
     s = json.loads((run / "summary.json").read_text())
     Lx, Ly, K = s["canvas"]["width"], s["canvas"]["height"], s["coefficients"]

@@ -1,4 +1,4 @@
-"""Targets from files, text and samples (DESIGN.md §2)."""
+"""Targets from files, text and samples (docs/design.md §2)."""
 import cv2
 import numpy as np
 import pytest
