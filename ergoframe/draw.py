@@ -64,15 +64,14 @@ def compatible_controllers(dynamics) -> list[str]:
 
 def _fit_dynamics(profile: Profile, s: Settings) -> Settings:
     """The profile's default dynamics model, or, when the chosen controller cannot drive it, the
-    first other model it can, those the profile configures first (a stroke planner on a robot
-    whose default is a pen with inertia). Unchanged when none fits: _draw then says why."""
+    first other model the profile configures (a section, possibly empty) that it can: a stroke
+    planner on a robot whose default is a pen with inertia. Unchanged when none fits: _draw then says why."""
     try:
         cls = registry.load("controller", s.controller)
         if cls.unsupported_reason(build("dynamics", s.dynamics, profile)) is None:
             return s
-        installed = registry.names("dynamics")
-        for name in dict.fromkeys([*profile.dynamics, *installed]):  # the profile's own first
-            if name != s.dynamics and name in installed \
+        for name in profile.dynamics:  # only models the profile says its robot can be planned with
+            if name != s.dynamics and name in registry.names("dynamics") \
                     and cls.unsupported_reason(build("dynamics", name, profile)) is None:
                 return s.model_copy(update={"dynamics": name})
     except ErgoframeError:

@@ -59,5 +59,6 @@ draw:
   seed: 0
 dynamics:
   double_integrator: {max_acceleration: 3.0}    # m/s²
+  single_integrator: {}    # at pen.speed: what a stroke planner (classic, salient) is drawn with
 controllers:
   eisac: {speed_margin: 1.0}   # soft speed limit = pen.speed itself
