@@ -164,20 +164,33 @@ def _backend_class(argv: list[str]):
         return None
 
 
+MAX_PARAM_BYTES = 64 * 1024  # one --backend-param value; a whole profile is ~2 KB
+MAX_PARAM_VALUES = 10_000  # its values after YAML aliases are expanded
+
+
 def _backend_params(a) -> dict:
     import yaml
 
     from .errors import UsageError
+    from .interfaces import quote
+    from .profile import YamlLimitError, load_yaml
 
     out = {}
     for item in a.backend_param:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise UsageError(f"--backend-param: expected KEY=VALUE, got {item!r}")
+            raise UsageError(f"--backend-param: expected KEY=VALUE, got {quote(item)}")
+        key = key.strip()
+        shown = key if len(key) <= 40 else key[:39] + "…"
+        if len(value.encode("utf-8", "surrogateescape")) > MAX_PARAM_BYTES:
+            raise UsageError(f"--backend-param {shown}: the value is {len(value):,} characters; "
+                             f"at most {MAX_PARAM_BYTES:,} bytes are read")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key] = load_yaml(value, MAX_PARAM_VALUES)
+        except YamlLimitError as exc:
+            raise UsageError(f"--backend-param {shown}: {exc}") from None
         except yaml.YAMLError:
-            raise UsageError(f"--backend-param {key}: {value!r} is not a YAML value") from None
+            raise UsageError(f"--backend-param {shown}: {quote(value)} is not a YAML value") from None
     for dest, value in vars(a).items():  # the backend's own flags
         if dest.startswith("backend:") and value is not None:
             out[dest.split(":", 1)[1]] = value

@@ -22,37 +22,73 @@ plugin choices. ``Plugin(_where=..., **params)`` still works for a plugin built 
 from __future__ import annotations
 
 import difflib
+import math
+import stat
 from collections.abc import Iterator, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from . import registry
 from .errors import PluginError, ProfileError, UnknownPluginError
-from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, reported_error
+from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, quote, reported_error
 
-__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS"]
+__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "YamlLimitError"]
 
 MAX_COEFFICIENTS = 200
+MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
+MAX_SEED = 2**63 - 1  # seeds fit a signed 64-bit integer (numpy, other languages)
+
+# What a profile may hold (see "Validation at load" in docs/plugins.md). The shipped profiles
+# are ~2 KB; these bounds are checked before the YAML is parsed / expanded, so a hostile file
+# costs no more than reading this many bytes.
+MAX_PROFILE_BYTES = 256 * 1024
+MAX_YAML_VALUES = 50_000  # scalars, lists and mappings after YAML aliases are expanded
+# Physically sensible ranges, SI units. A canvas from a micrometre to a kilometre; a pen from
+# a micrometre to a metre; no more elongated than 20:1 (the target grid's height follows the
+# aspect ratio, so an extreme one is a memory bomb, not a drawing).
+CANVAS_RANGE = (1e-6, 1e3)
+PEN_WIDTH_RANGE = (1e-6, 1.0)
+MAX_ASPECT = 20.0
+PEN_SPEED_RANGE = (1e-6, 10.0)  # m/s
+DT_RANGE = (1e-5, 10.0)  # s
+MAX_DURATION = 86_400.0  # s: a day of drawing
+# Every other number in a profile (plugin sections included): finite and, unless zero, of a
+# magnitude in this range. Nothing a drawing robot is configured with lies outside it, in SI
+# or the plugin's own units; a number beyond it (1e308, 1e-308) only overflows somewhere later.
+MAGNITUDE_RANGE = (1e-12, 1e9)
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def _ranged(lo: float, hi: float, description: str, default: Any = ...) -> Any:
+    """A finite float field in [lo, hi] (its description says so)."""
+    return Field(default, ge=lo, le=hi, allow_inf_nan=False, description=f"{description} ({lo:g} … {hi:g})")
+
+
 class Canvas(_Strict):
-    width: float = Field(gt=0, description="drawing area width, metres")
-    height: float = Field(gt=0, description="drawing area height, metres")
+    width: float = _ranged(*CANVAS_RANGE, "drawing area width, metres")
+    height: float = _ranged(*CANVAS_RANGE, "drawing area height, metres")
+
+    @model_validator(mode="after")
+    def _aspect(self) -> "Canvas":
+        ratio = max(self.width / self.height, self.height / self.width)
+        if ratio > MAX_ASPECT:
+            raise ValueError(f"{self.width:g} × {self.height:g} m is {ratio:.3g}:1; a canvas is at most "
+                             f"{MAX_ASPECT:g}:1")
+        return self
 
 
 class Pen(_Strict):
-    width: float = Field(gt=0, description="width of the line the pen leaves, metres; "
-                         "given to every plugin parameter named pen_width")
-    speed: Optional[float] = Field(None, gt=0, description="the speed the pen draws at, m/s; "
-                                   "given to every plugin parameter named pen_speed")
+    width: float = _ranged(*PEN_WIDTH_RANGE, "width of the line the pen leaves, metres; "
+                           "given to every plugin parameter named pen_width")
+    speed: Optional[float] = _ranged(*PEN_SPEED_RANGE, "the speed the pen draws at, m/s; "
+                                     "given to every plugin parameter named pen_speed", None)
 
 
 class DrawDefaults(_Strict):
@@ -60,13 +96,23 @@ class DrawDefaults(_Strict):
 
     controller: str = "cfec"
     dynamics: str = "single_integrator"
-    duration: float = Field(60.0, gt=0, description="seconds of drawing")
-    dt: float = Field(0.01, gt=0, description="control period, seconds")
+    duration: float = Field(60.0, gt=0, le=MAX_DURATION, allow_inf_nan=False, description="seconds of drawing")
+    dt: float = _ranged(*DT_RANGE, "control period, seconds", 0.01)
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
     contrast: Literal["auto", "none", "clahe"] = "auto"
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     start: tuple[float, float] = Field((0.5, 0.5), description="pen start, fractions of the canvas")
+
+    @model_validator(mode="after")
+    def _steps(self) -> "DrawDefaults":
+        if not all(0.0 <= f <= 1.0 for f in self.start):
+            raise ValueError(f"start must be two fractions of the canvas in [0, 1]; got {list(self.start)}")
+        if self.dt > self.duration:
+            raise ValueError(f"dt ({self.dt:g} s) must not exceed duration ({self.duration:g} s)")
+        if self.duration / self.dt > MAX_STEPS:
+            raise ValueError(f"duration / dt is {self.duration / self.dt:.3g} steps; at most {MAX_STEPS:,}")
+        return self
 
 
 class PluginChoice(_Strict):
@@ -89,6 +135,13 @@ class Profile(_Strict):
     controllers: dict[str, dict[str, Any]] = Field(default_factory=dict)
     dynamics: dict[str, dict[str, Any]] = Field(default_factory=dict)
     source: Optional[str] = Field(None, exclude=True)
+
+    @model_validator(mode="after")
+    def _pen_fits(self) -> "Profile":
+        if self.pen.width >= min(self.canvas.width, self.canvas.height):
+            raise ValueError(f"pen.width ({self.pen.width:g} m) must be narrower than the canvas "
+                             f"({self.canvas.width:g} × {self.canvas.height:g} m)")
+        return self
 
     @property
     def size(self) -> tuple[float, float]:
@@ -149,15 +202,15 @@ class Profile(_Strict):
         error names this profile's file, or ``overrides_source`` for an overridden key."""
         section = self.section(kind, name)
         src = self.source or f"profile '{self.name}'"
-        over = set(overrides or ())
-        if overrides:
-            cls = _plugin_class(kind, name, self.section_path(kind, name), overrides_source)
-            section.update(cls.upgrade_params(overrides, self.section_path(kind, name), overrides_source))
-
-        def origin(key: str) -> str:
-            return overrides_source if key in over else src
-
-        _, kwargs = _prepare(kind, name, section, self.section_path(kind, name), origin, self.quantities)
+        if not overrides:
+            return _prepare(kind, name, section, self.section_path(kind, name), src, self.quantities)[1]
+        # The profile's own section first: an error there is the file's. Then any error is the
+        # overrides', whichever field it is reported on (a bed too small for the profile's
+        # margin is the overridden bed's fault, reported on 'margin').
+        _prepare(kind, name, section, self.section_path(kind, name), src, self.quantities)
+        cls = _plugin_class(kind, name, self.section_path(kind, name), overrides_source)
+        section.update(cls.upgrade_params(overrides, self.section_path(kind, name), overrides_source))
+        _, kwargs = _prepare(kind, name, section, self.section_path(kind, name), overrides_source, self.quantities)
         return kwargs
 
 
@@ -190,6 +243,36 @@ def _refs(value: Any, path: tuple = ()) -> Iterator[tuple[tuple, PluginRef]]:
     elif isinstance(value, dict):
         for key, item in value.items():
             yield from _refs(item, (*path, key))
+
+
+def _out_of_range(value: Any, path: tuple = ()) -> str | None:
+    """Why a number in ``value`` (a validated section: models, lists, dicts) is not finite or
+    outside MAGNITUDE_RANGE, naming its dotted path; None when every number is fine."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        lo, hi = MAGNITUDE_RANGE
+        x = abs(float(value)) if math.isfinite(float(value)) else math.inf
+        if isinstance(value, int) and abs(value) <= MAX_SEED and (value == 0 or abs(value) >= 1):
+            return None  # whole numbers are counts, seeds, ports: bounded by their own fields
+        if x == 0 or lo <= x <= hi:
+            return None
+        where = ".".join(map(str, path))
+        return (f"'{where}' must be a finite number of magnitude {lo:g} … {hi:g} (or 0); "
+                f"got {quote(value)}")
+    if isinstance(value, BaseModel):
+        items: Any = ((k, getattr(value, k)) for k in type(value).model_fields)
+    elif isinstance(value, Mapping):
+        items = value.items()
+    elif isinstance(value, (list, tuple)):
+        items = enumerate(value)
+    else:
+        return None
+    for k, v in items:
+        bad = _out_of_range(v, (*path, k))
+        if bad is not None:
+            return bad
+    return None
 
 
 def _get(data: Any, path: tuple) -> Any:
@@ -238,6 +321,11 @@ def _prepare(kind: str, name: str, params: Mapping[str, Any], where: str,
         if key in injected:  # the profile-level value does not suit this plugin
             said += f" (the profile's '{PROFILE_QUANTITIES[key]}')"
         raise ProfileError(f"{label(key)}: {said}") from None
+    for key in kwargs:  # what the profile sets (a plugin's own defaults are its author's)
+        value = getattr(model, key, None)
+        bad = None if isinstance(value, PluginRef) else _out_of_range(value, (where, key))
+        if bad is not None:
+            raise ProfileError(f"{label(key)}: {bad}")
     for path, ref in _refs(model):
         at = ".".join(str(p) for p in (where, *path))
         sub_section, sub_kwargs = _prepare(ref.kind, ref.name, ref.params, f"{at}.params", label(str(path[0])),
@@ -265,6 +353,13 @@ def build(kind: str, name: str, profile: Profile | None = None, overrides: Mappi
     try:
         return cls(_where=profile.section_path(kind, name), **params)
     except ProfileError as exc:  # raised by the plugin's own checks beyond its Params
+        if overrides:  # the profile alone built at load; what changed is the overrides
+            try:
+                cls(_where=profile.section_path(kind, name), **profile.plugin_params(kind, name))
+            except ProfileError:
+                pass
+            else:
+                raise ProfileError(f"{overrides_source}: {exc}") from None
         raise ProfileError(f"{profile.source or profile.name}: {exc}") from None
 
 
@@ -283,11 +378,115 @@ def profile_paths() -> dict[str, tuple[Path, str]]:
     return found
 
 
+class YamlLimitError(ValueError):
+    """YAML text beyond what ergoframe reads (its size, its alias expansion, its nesting)."""
+
+
+def _expanded(node: yaml.Node, limit: int) -> None:
+    """Raise YamlLimitError if ``node`` expands to more than ``limit`` values, counting every
+    alias as a full copy of what it names (a 500-byte alias bomb is 9⁸ values), or refers to
+    itself. Aliases are shared nodes in the composed graph, so this costs one visit per node."""
+    sizes: dict[int, int] = {}
+    busy: set[int] = set()
+
+    def size(n: yaml.Node, path: tuple[str, ...]) -> int:
+        key = id(n)
+        if key in sizes:
+            return sizes[key]
+        if key in busy:
+            raise YamlLimitError(f"{_at(path)}a YAML alias refers to itself")
+        busy.add(key)
+        total = 1
+        if isinstance(n, yaml.SequenceNode):
+            for child in n.value:
+                total += size(child, path)
+        elif isinstance(n, yaml.MappingNode):
+            for k, v in n.value:
+                total += size(k, path) + size(v, (*path, str(k.value) if isinstance(k, yaml.ScalarNode) else "?"))
+        if total > limit:
+            raise YamlLimitError(f"{_at(path)}YAML aliases expand to more than {limit:,} values")
+        busy.discard(key)
+        sizes[key] = total
+        return total
+
+    size(node, ())
+
+
+def _at(path: tuple[str, ...]) -> str:
+    return f"'{'.'.join(path)}': " if path else ""
+
+
+def load_yaml(text: str, max_values: int = MAX_YAML_VALUES) -> Any:
+    """``yaml.safe_load(text)``, except that aliases are expanded only after the composed
+    document is known to hold at most ``max_values`` values (see :func:`_expanded`). Raises
+    YamlLimitError beyond that (or nested too deep to parse), yaml.YAMLError for bad YAML."""
+    loader = yaml.SafeLoader(text)
+    try:
+        try:
+            node = loader.get_single_node()
+        except RecursionError:
+            raise YamlLimitError("nested too deeply") from None
+        if node is None:
+            return None
+        try:
+            _expanded(node, max_values)
+            return loader.construct_document(node)
+        except RecursionError:
+            raise YamlLimitError("nested too deeply") from None
+    finally:
+        loader.dispose()
+
+
+def _not_a_file(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file (missing, a directory, a pipe…), or None."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    if stat.S_ISREG(mode):
+        return None
+    return f"is {file_kind(mode)}, not a file"
+
+
+def file_kind(mode: int) -> str:
+    """What a non-regular file is, in words ('a directory', 'a named pipe (FIFO)', …)."""
+    for test, words in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+                        (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                        (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return words
+    return "not a regular file"
+
+
+def _read_profile_text(path: Path) -> str:
+    why = _not_a_file(path)
+    if why == "no such file":
+        raise ProfileError(f"{path}: no such robot profile file")
+    if why is not None:
+        raise ProfileError(f"{path}: {why.replace('a file', 'a robot profile file')}")
+    size = path.stat().st_size
+    if size > MAX_PROFILE_BYTES:  # before reading: a 50 MB flow list takes minutes to parse
+        raise ProfileError(f"{path}: {size:,} bytes; a robot profile is at most {MAX_PROFILE_BYTES:,}")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_PROFILE_BYTES + 1)
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_PROFILE_BYTES:  # grew since stat
+        raise ProfileError(f"{path}: more than {MAX_PROFILE_BYTES:,} bytes; a robot profile is at most that")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProfileError(f"{path}: not valid YAML (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+
+
 def load_profile(robot: str | Path) -> Profile:
     """A profile by name or by path to a YAML file, validated with every plugin section."""
     text = str(robot)
     path = Path(text)
-    if not (text.endswith((".yaml", ".yml")) or path.is_file() or "/" in text):
+    if not (text.endswith((".yaml", ".yml")) or path.exists() or "/" in text):
         table = profile_paths()
         if text not in table:
             close = difflib.get_close_matches(text, list(table), n=1)
@@ -297,11 +496,12 @@ def load_profile(robot: str | Path) -> Profile:
                 " A path to a .yaml profile works too."
             )
         path = table[text][0]
-    if not path.is_file():
-        raise ProfileError(f"{path}: no such robot profile file")
+    source = _read_profile_text(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        data = load_yaml(source)
+    except YamlLimitError as exc:
+        raise ProfileError(f"{path}: {exc}; a robot profile is far smaller") from None
+    except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ProfileError(f"{path}: not valid YAML ({first})") from None
     if not isinstance(data, dict):
@@ -311,5 +511,8 @@ def load_profile(robot: str | Path) -> Profile:
     except ValidationError as exc:
         raise ProfileError(f"{path}: {describe_validation(exc, '', Profile)}") from None
     prof.source = str(path)
+    bad = _out_of_range(prof.model_dump(include={"canvas", "pen", "draw"}))
+    if bad is not None:
+        raise ProfileError(f"{path}: {bad}")
     prof.validate_plugins()
     return prof

@@ -36,7 +36,7 @@ from pydantic.json_schema import SkipJsonSchema
 
 from . import __version__, render
 from .errors import ErgoframeError, InputError, OutputError, PlanningError, UsageError, param
-from .profile import MAX_COEFFICIENTS
+from .profile import CANVAS_RANGE, DT_RANGE, MAX_ASPECT, MAX_DURATION, MAX_COEFFICIENTS, MAX_SEED, MAX_STEPS, PEN_WIDTH_RANGE
 
 __all__ = ["CONTRACT", "SCHEMA_VERSION", "SCHEMA_PATH", "MAX_STEPS", "Settings", "Summary", "CanvasSize",
            "Run", "Trajectory", "RunDir", "write_contract", "summary_schema", "uniform_path", "likeness",
@@ -47,10 +47,8 @@ CONTRACT = ("summary.json", "trajectory.csv", "target.png", "metric.csv", "drawi
 SCHEMA_VERSION = 1
 SCHEMA_FILE = "summary.schema.json"
 SCHEMA_PATH = Path(__file__).with_name(SCHEMA_FILE)
-MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
 METRIC_ROWS = 3000  # metric.csv rows at most
 MAX_SUMMARY_BYTES = 16 * 2**20  # a summary.json larger than this is not one ergoframe wrote
-MAX_SEED = 2**63 - 1  # seeds fit a signed 64-bit integer (numpy, other languages)
 
 
 def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
@@ -70,8 +68,8 @@ class Settings(BaseModel):
 
     controller: str = _q("controller plugin (registry name)", "-")
     dynamics: str = _q("dynamics plugin (registry name)", "-")
-    duration: float = _q("seconds of drawing", "s", gt=0, allow_inf_nan=False)
-    dt: float = _q("control period", "s", gt=0, allow_inf_nan=False)
+    duration: float = _q("seconds of drawing", "s", gt=0, le=MAX_DURATION, allow_inf_nan=False)
+    dt: float = _q("control period", "s", ge=DT_RANGE[0], le=DT_RANGE[1], allow_inf_nan=False)
     coefficients: int = _q("K, Fourier coefficients per axis", "1", ge=1, le=MAX_COEFFICIENTS)
     seed: int = _q("random seed (the start direction)", "1", ge=0, le=MAX_SEED)
     controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
@@ -100,9 +98,17 @@ class Settings(BaseModel):
 
 
 class CanvasSize(BaseModel):
+    """The canvas, within the bounds a profile's canvas has (ergoframe.profile.CANVAS_RANGE)."""
+
     model_config = ConfigDict(extra="forbid")
-    width: float = _q("drawing area width", "m", gt=0, allow_inf_nan=False)
-    height: float = _q("drawing area height", "m", gt=0, allow_inf_nan=False)
+    width: float = _q("drawing area width", "m", ge=CANVAS_RANGE[0], le=CANVAS_RANGE[1], allow_inf_nan=False)
+    height: float = _q("drawing area height", "m", ge=CANVAS_RANGE[0], le=CANVAS_RANGE[1], allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _aspect(self) -> "CanvasSize":
+        if max(self.width / self.height, self.height / self.width) > MAX_ASPECT:
+            raise ValueError(f"a canvas is at most {MAX_ASPECT:g}:1; got {self.width:g} × {self.height:g} m")
+        return self
 
 
 class Summary(Settings):
@@ -118,7 +124,8 @@ class Summary(Settings):
     backend: str = _q("backend plugin (registry name)", "-")
     source: str = _q("what was drawn: an image path, text:TEXT or sample:NAME", "-")
     canvas: CanvasSize = _q("the drawing area (canvas frame: origin bottom-left, x right, y up)", "-")
-    pen_width: float = _q("width of the line the pen leaves", "m", gt=0, allow_inf_nan=False)
+    pen_width: float = _q("width of the line the pen leaves", "m", ge=PEN_WIDTH_RANGE[0], le=PEN_WIDTH_RANGE[1],
+                          allow_inf_nan=False)
     metric_final: float = _q("ε, the ergodic metric of the executed path (c_k and φ_k are "
                              "coefficients of densities on the canvas, hence the unit)", "1/m²",
                              ge=0, allow_inf_nan=False)
