@@ -357,6 +357,9 @@ def checks(kind: str, name: str) -> list[Check]:
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if kind == "robot":
+        from .profile import load_profile
+
+        load_profile(name)  # unknown (a usage error, exit 2) or invalid fails here, with its message
         return list(_robot_checks(name))
     registry.load(kind, name)  # unknown or broken fails here, with its message
     return list({"controller": _controller_checks, "dynamics": _dynamics_checks,

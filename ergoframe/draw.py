@@ -4,6 +4,7 @@ The front end (CLI) calls :func:`draw`; nothing here knows a concrete plugin.
 """
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,7 +129,7 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     unique = out is None  # a default name gets a -2, -3… suffix rather than meet another run
     if out is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        tag = source.split(":")[-1].replace("/", "_").replace(" ", "_")[:24] or "drawing"
+        tag = re.sub(r"[^A-Za-z0-9._-]+", "_", source.split(":", 1)[-1])[:24] or "drawing"
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{s.controller}"
     with RunDir(out, overwrite=overwrite, unique=unique) as run:
         execution = backend.execute(plan, job, run)

@@ -48,6 +48,7 @@ SCHEMA_VERSION = 1
 SCHEMA_FILE = "summary.schema.json"
 SCHEMA_PATH = Path(__file__).with_name(SCHEMA_FILE)
 METRIC_ROWS = 3000  # metric.csv rows at most
+MAX_TARGET_SIDE = 16_384  # target.png is TARGET_WIDTH_PX wide, at most MAX_ASPECT times that high
 MAX_SUMMARY_BYTES = 16 * 2**20  # a summary.json larger than this is not one ergoframe wrote
 
 
@@ -610,9 +611,16 @@ class Run:
 
     def target_grey(self) -> np.ndarray:
         """target.png as grey levels in [0, 1] (dark = dense)."""
-        grey = cv2.imread(str(self.path / "target.png"), cv2.IMREAD_GRAYSCALE)
+        from .target import TARGET_WIDTH_PX, check_image_file
+
+        path = self.path / "target.png"
+        w, h, _ = check_image_file(path)  # a tampered one: refused from its header, not decoded
+        if max(w, h) > MAX_TARGET_SIDE:
+            raise InputError(f"{path}: {w:,} × {h:,} pixels; a run's target.png is {TARGET_WIDTH_PX} pixels wide "
+                             f"and at most {MAX_TARGET_SIDE:,} high")
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
-            raise InputError(f"{self.path / 'target.png'}: not a readable image")
+            raise InputError(f"{path}: not a readable image")
         return grey.astype(float) / 255.0
 
     def density(self) -> np.ndarray:

@@ -6,6 +6,8 @@ Hershey font, and the built-in samples all end as a grey image I in [0, 1]; the 
 """
 from __future__ import annotations
 
+import stat
+from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -15,41 +17,101 @@ import numpy as np
 
 from .basis import Basis
 from .errors import InputError, UsageError, param
+from .interfaces import quote
 
-__all__ = ["Target", "load_image", "render_text", "load_sample", "sample_names", "CONTRASTS"]
+__all__ = ["Target", "load_image", "check_image_file", "render_text", "load_sample", "sample_names", "CONTRASTS"]
 
 # A decoded image larger than this is read at a reduced scale, so memory stays bounded.
 MAX_FULL_PIXELS = 40_000_000
+# Larger images are refused: OpenCV decodes none beyond 2^30 pixels (CV_IO_MAX_IMAGE_PIXELS).
+MAX_IMAGE_PIXELS = 2**30
+# Text: at most this many characters, laid out in at most this many pixels before it is fitted.
+MAX_TEXT = 1000
+MAX_LAYOUT_PIXELS = 32_000_000
 # Working resolution of the target grid along the canvas width.
 TARGET_WIDTH_PX = 512
 CONTRASTS = ("auto", "none", "clahe")
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    """Width and height from the file header, without decoding the pixels."""
+def _image_header(path: Path) -> tuple[int, int, str]:
+    """Width, height and format from the file header, without decoding the pixels."""
     from PIL import Image, UnidentifiedImageError
 
     Image.MAX_IMAGE_PIXELS = None  # only the header is read here
     try:
         with Image.open(path) as im:
-            return im.size
+            return (*im.size, im.format or "")
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"{path}: not a readable image ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: not a readable image ({type(exc).__name__}: {quote(str(exc))})") from None
+
+
+def check_image_file(path: Path) -> tuple[int, int, str]:
+    """``(width, height, format)`` of an image file, or an InputError saying what it is when it
+    is missing, not a regular file, empty, or larger than MAX_IMAGE_PIXELS."""
+    from .profile import file_kind
+
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such image file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):  # never opened: a FIFO would block the read
+        raise InputError(f"{path}: is {file_kind(st.st_mode)}, not an image file")
+    if st.st_size == 0:
+        raise InputError(f"{path}: the file is empty (0 bytes)")
+    w, h, fmt = _image_header(path)
+    if w * h > MAX_IMAGE_PIXELS:
+        raise InputError(f"{path}: {w:,} × {h:,} pixels; ergoframe reads images of at most "
+                         f"{MAX_IMAGE_PIXELS:,} pixels (2^30): shrink it first")
+    return w, h, fmt
+
+
+def _check_complete(path: Path, w: int, h: int, fmt: str) -> None:
+    """A JPEG cut short decodes without error in OpenCV (the rest is grey): read it through
+    PIL, which refuses a truncated file, at 1/8 scale (JPEG decodes scaled for free)."""
+    if fmt not in ("JPEG", "MPO"):
+        return  # OpenCV refuses truncated PNG, TIFF, BMP and WebP itself
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.draft("L", (max(1, w // 8), max(1, h // 8)))
+            im.load()
+    except (OSError, ValueError, SyntaxError) as exc:
+        why = "truncated" if "truncated" in str(exc) else f"corrupt ({quote(str(exc))})"
+        raise InputError(f"{path}: the JPEG file is {why}; not drawing a partial image") from None
+
+
+@contextmanager
+def _quiet_opencv():
+    """OpenCV logs decoder errors on stderr; ergoframe reports them as one line instead."""
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is None:
+        yield
+        return
+    old = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        logging.setLogLevel(old)
 
 
 def load_image(path: str | Path) -> np.ndarray:
     """A grey image in [0, 1] (float, row 0 at the top); alpha is composited on white."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such image file")
-    if path.stat().st_size == 0:
-        raise InputError(f"{path}: the file is empty (0 bytes)")
-    w, h = _image_size(path)
-    if w * h > MAX_FULL_PIXELS:
-        # Let the decoder shrink the image (JPEG decodes at the reduced scale directly).
-        img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
-    else:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    w, h, fmt = check_image_file(path)
+    _check_complete(path, w, h, fmt)
+    with _quiet_opencv():
+        try:
+            if w * h > MAX_FULL_PIXELS:
+                # Let the decoder shrink the image (JPEG decodes at the reduced scale directly).
+                img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+            else:
+                img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            raise InputError(f"{path}: the image could not be decoded ({quote(str(exc).strip())})") from None
     if img is None or img.size == 0:
         raise InputError(f"{path}: the image could not be decoded (corrupt or unsupported)")
     scale = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else 1.0
@@ -68,17 +130,58 @@ def load_image(path: str | Path) -> np.ndarray:
     return g.astype(float)
 
 
+def _glyphless(text: str) -> list[str]:
+    """The characters of ``text`` the Hershey font cannot draw (OpenCV draws them as '?'):
+    anything but printable ASCII and line breaks, each once, in order."""
+    seen: dict[str, None] = {}
+    for c in text:
+        if c not in "\n\r" and not (" " <= c <= "~"):
+            seen.setdefault(c)
+    return list(seen)
+
+
+def _char_name(c: str) -> str:
+    import unicodedata
+
+    name = unicodedata.name(c, "")
+    code = f"U+{ord(c):04X}"
+    if not c.isprintable():
+        return f"{code}{' ' + name if name else ' (a control character)'}"
+    return f"{c!r} ({code}{' ' + name if name else ''})"
+
+
 def render_text(text: str, aspect: float = 1.0, height_px: int = 512, fill: float = 0.75) -> np.ndarray:
     """Black text on white with OpenCV's Hershey duplex font, centred, its ink filling
-    ``fill`` of the frame. A literal ``\\n`` in the text starts a new line."""
+    ``fill`` of the frame. A literal ``\\n`` in the text starts a new line.
+
+    The font has printable ASCII only: other characters are refused (not drawn as '?'), and
+    so is text of more than MAX_TEXT characters. The layout is drawn at a scale that keeps it
+    within MAX_LAYOUT_PIXELS, whatever the text."""
     if not text or not text.strip():
         raise UsageError(f"{param('text')} is empty; give at least one character")
+    if len(text) > MAX_TEXT:
+        raise UsageError(f"{param('text')} is {len(text):,} characters; at most {MAX_TEXT:,} can be drawn "
+                         "legibly on one canvas")
+    missing = _glyphless(text)
+    if missing:
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise UsageError(f"{param('text')}: the Hershey font has no glyph for "
+                         f"{', '.join(_char_name(c) for c in missing[:5])}{more}; it draws printable "
+                         "ASCII (letters, digits, punctuation, space) and line breaks")
     lines = text.replace("\\n", "\n").splitlines() or [text]
+    if not any(line.strip() for line in lines):
+        raise UsageError(f"{param('text')} has only line breaks and spaces; give at least one character to draw")
     font, scale = cv2.FONT_HERSHEY_DUPLEX, 4.0
     thickness = 14  # bold strokes at this scale: a letter with a body to fill
     (lw, lh), base = max((cv2.getTextSize(s, font, scale, thickness) for s in lines), key=lambda z: z[0][0])
     pad = 4 * thickness
     rows = int(len(lines) * lh * 1.6) + 2 * pad + base
+    if rows * (lw + 2 * pad) > MAX_LAYOUT_PIXELS:  # long text: a smaller font, same proportions
+        f = (MAX_LAYOUT_PIXELS / (rows * (lw + 2 * pad))) ** 0.5
+        scale, thickness = scale * f, max(1, round(thickness * f))
+        (lw, lh), base = max((cv2.getTextSize(s, font, scale, thickness) for s in lines), key=lambda z: z[0][0])
+        pad = 4 * thickness
+        rows = int(len(lines) * lh * 1.6) + 2 * pad + base
     big = np.full((rows, lw + 2 * pad), 255, np.uint8)
     for i, line in enumerate(lines):
         w = cv2.getTextSize(line, font, scale, thickness)[0][0]
