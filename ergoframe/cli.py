@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 
 from .errors import ErgoframeError
 
@@ -285,6 +287,45 @@ def cmd_check(a) -> int:
     return 1 if failed else 0
 
 
+class _Stopped(BaseException):
+    """A stop signal (SIGTERM, SIGHUP, …) as an exception, so whatever is being written is
+    cleaned up on the way out (ergoframe.run.RunDir). Not an Exception: no ``except
+    Exception`` may swallow it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop_on_signals():
+    """Every catchable stop signal whose action is the default (not one the caller ignores,
+    e.g. SIGHUP under nohup) raises _Stopped; SIGINT stays Python's KeyboardInterrupt.
+    Returns a function restoring the previous handlers."""
+    from .run import STOP_SIGNALS
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum, frame):
+        raise _Stopped(signum)
+
+    old = {}
+    for s in STOP_SIGNALS:
+        if s != signal.SIGINT and signal.getsignal(s) is signal.SIG_DFL:
+            old[s] = signal.signal(s, handler)
+
+    def restore():
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def _notes(exc: BaseException) -> str:
+    """The notes a library added to an exception (e.g. where a kept file went), on the same line."""
+    return "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+
+
 def main(argv: list[str] | None = None) -> int:
     from .errors import one_line_warnings
 
@@ -294,20 +335,26 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.command is None:
         a = ap.parse_args(["draw", *argv])
+    restore = _stop_on_signals()
     try:
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
                 "reproduce": cmd_reproduce}[a.command](a)
     except ErgoframeError as exc:
-        print(f"ergoframe: error: {exc.render(FLAGS)}", file=sys.stderr)
+        print(f"ergoframe: error: {exc.render(FLAGS)}{_notes(exc)}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("ergoframe: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"ergoframe: interrupted{_notes(exc)}", file=sys.stderr)
         return 130
+    except _Stopped as exc:
+        print(f"ergoframe: stopped by {signal.Signals(exc.signum).name}{_notes(exc)}", file=sys.stderr)
+        return 128 + exc.signum
     except BrokenPipeError:  # `ergoframe list | head`: the reader left before the end
         null = os.open(os.devnull, os.O_WRONLY)  # so the exit-time flush has somewhere to go
         os.dup2(null, sys.stdout.fileno())
         os.close(null)
         return 1  # the output was cut short, as Python's own recipe reports it
+    finally:
+        restore()
 
 
 if __name__ == "__main__":

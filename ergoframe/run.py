@@ -18,13 +18,16 @@ carried an SI suffix before the schema existed keep their names (``path_length_m
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
 import os
 import platform
 import shutil
+import signal
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -315,25 +318,113 @@ def _run_files(out: Path) -> set[str]:
     return set(CONTRACT)
 
 
+# Signals that end a process by default. The CLI turns each into an exception, so a run being
+# written is cleaned up; RunDir holds them back while it renames (see _signals_deferred).
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGXCPU",
+                                                  "SIGUSR1", "SIGUSR2", "SIGALRM") if hasattr(signal, n))
+
+
+@contextmanager
+def _signals_deferred():
+    """Catchable stop signals wait until the block is done (they are delivered right after),
+    so moving a run into place or removing its temporary directory is never cut in half."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class _WriterLock:
+    """``.NAME.lock`` beside a run directory, flock-ed while one ergoframe writes that run, so
+    a second writer to the same ``out`` is refused instead of replacing the first one's run.
+    The kernel releases the lock when the process dies, whatever kills it."""
+
+    def __init__(self, out: Path):
+        self.path = out.with_name(f".{out.name}.lock")
+        self.fd: int | None = None
+
+    @staticmethod
+    def busy(out: Path) -> bool:
+        """Whether another process is writing ``out`` now (nothing is created to find out)."""
+        path = out.with_name(f".{out.name}.lock")
+        try:
+            fd = os.open(path, os.O_RDONLY)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            return False
+        except OSError:
+            return True
+        finally:
+            os.close(fd)
+
+    def acquire(self) -> bool:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                return False
+            try:  # the holder before us may have removed the file after we opened it: retry
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self.fd = fd
+                return True
+            os.close(fd)
+
+    def release(self) -> None:
+        if self.fd is not None:
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+            os.close(self.fd)
+            self.fd = None
+
+
 class RunDir:
     """Context manager: ``with RunDir(out) as run: run.write_json(...)``; on success the
-    directory appears at ``out``, on an exception nothing is left behind.
+    directory appears at ``out``, on an exception nothing is left behind (and an exception
+    raised by a stop signal is one, when the CLI runs: it turns every catchable stop signal
+    into one).
 
     An existing ``out`` is used only when it is empty, or when ``overwrite`` is set and it is an
     earlier run holding nothing but that run's files; a directory with anything else in it is
-    never replaced. With ``unique`` the run goes to ``out``, or ``out-2``, ``out-3``… if taken.
+    never replaced. While a run is written to ``out``, a second writer to the same ``out`` is
+    refused. With ``unique`` the run goes to ``out``, or ``out-2``, ``out-3``… if taken.
     Every failure to write is an OutputError naming ``out``.
+
+    A file registered with :meth:`keep` (what was sent to a machine) survives a failed run:
+    it is moved beside ``out`` as ``<out>.<name>``, and the exception gets a note saying where.
     """
 
     def __init__(self, out: str | Path, overwrite: bool = False, unique: bool = False):
         self.out = Path(out).absolute()
         self.overwrite, self.unique = overwrite, unique
         self.tmp: Path | None = None
+        self._lock: _WriterLock | None = None
+        self._kept: dict[str, str] = {}
 
     @staticmethod
     def check(out: str | Path, overwrite: bool = False) -> None:
         """Raise OutputError unless a run may be written to ``out`` (see the class doc)."""
         out = Path(out).absolute()
+        if _WriterLock.busy(out):
+            raise OutputError(f"{param('out')} {out}: another ergoframe run is being written there now; "
+                              "wait for it to finish or choose a new path")
+        RunDir._check(out, overwrite)
+
+    @staticmethod
+    def _check(out: Path, overwrite: bool) -> None:
+        """:meth:`check` but for the writer lock (which is ours when this is called inside)."""
         if not out.exists():
             return
         if not out.is_dir():
@@ -353,27 +444,96 @@ class RunDir:
                               f"{param('overwrite')} to replace it")
 
     def __enter__(self) -> "RunDir":
-        if not self.unique:
-            self.check(self.out, self.overwrite)
         parent = self.out.parent
         try:
             parent.mkdir(parents=True, exist_ok=True)
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=parent))
         except OSError as exc:
             raise OutputError(f"{param('out')} {self.out}: cannot write there ({exc.strerror or exc})") from None
+        try:
+            with _signals_deferred():
+                if not self.unique:
+                    self._claim()
+                    self._check(self.out, self.overwrite)
+                self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=parent))
+        except BaseException as exc:  # a signal delivered as the block ends included
+            self._cleanup()
+            if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+                raise OutputError(f"{param('out')} {self.out}: cannot write there ({exc.strerror or exc})") from None
+            raise
         return self
+
+    def _claim(self) -> None:
+        lock = _WriterLock(self.out)
+        if not lock.acquire():
+            raise OutputError(f"{param('out')} {self.out}: another ergoframe run is being written there now; "
+                              "wait for it to finish or choose a new path")
+        self._lock = lock
+
+    def _cleanup(self) -> None:
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def keep(self, name: str, what: str) -> None:
+        """Keep file ``name`` of this run if the run fails: ``what`` it holds (e.g. "the
+        commands sent") names it in the note added to the exception."""
+        self._kept[name] = what
+
+    def _rescue(self, exc: BaseException) -> None:
+        """Move the kept files out of the run being discarded, beside ``out``, never over
+        an existing file; note where on ``exc``."""
+        assert self.tmp is not None
+        for name, what in self._kept.items():
+            src = self.tmp / name
+            if not src.is_file():
+                continue
+            flat = name.replace(os.sep, "_")
+            for n in range(1, 1000):
+                dest = self.out.with_name(f"{self.out.name}.{flat}" if n == 1 else f"{self.out.name}-{n}.{flat}")
+                try:
+                    os.link(src, dest)  # fails if dest exists: nothing is ever replaced
+                except FileExistsError:
+                    continue
+                except OSError:  # no hard links here: a rename, after checking
+                    if dest.exists():
+                        continue
+                    try:
+                        os.replace(src, dest)
+                    except OSError:
+                        break
+                if hasattr(exc, "add_note"):
+                    exc.add_note(f"{what}: kept as {dest}")
+                break
 
     def __exit__(self, exc_type, exc_value, tb) -> bool:
         assert self.tmp is not None
-        if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return False
+        with _signals_deferred():
+            if exc_type is not None:
+                try:
+                    self._rescue(exc_value)
+                finally:
+                    self._cleanup()
+                return False
+            try:
+                self._finish()
+            except BaseException:
+                self._cleanup()
+                raise
+            if self._lock is not None:
+                self._lock.release()
+                self._lock = None
+        return False
+
+    def _finish(self) -> None:
+        assert self.tmp is not None
         try:
             if self.unique:
                 self.out = self._claim_unique()
                 os.replace(self.tmp, self.out)  # onto the empty directory just claimed
             else:
-                self.check(self.out, self.overwrite)  # again: the directory may have changed meanwhile
+                self._check(self.out, self.overwrite)  # again: the directory may have changed meanwhile
                 if self.out.exists():  # an empty directory, or an earlier run: swap, then drop the old one
                     old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".old", dir=self.out.parent))
                     os.replace(self.out, old)
@@ -382,13 +542,10 @@ class RunDir:
                 else:
                     os.replace(self.tmp, self.out)
         except OutputError:
-            shutil.rmtree(self.tmp, ignore_errors=True)
             raise
         except OSError as exc:
-            shutil.rmtree(self.tmp, ignore_errors=True)
             raise OutputError(f"{param('out')} {self.out}: cannot move the run into place "
                               f"({exc.strerror or exc})") from None
-        return False
 
     def _claim_unique(self) -> Path:
         """``out`` or the first free ``out-N``, claimed by creating it (atomic: two runs started

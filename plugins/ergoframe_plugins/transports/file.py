@@ -16,7 +16,11 @@ class FileTransport(Transport):
     """Writes every command to ``path`` (default: ``commands.jsonl`` in the run directory).
 
     The file is written under a temporary name and renamed when the stream ends, after a
-    safe stop too, so a reader never sees half a stream.
+    safe stop too, so a reader never sees half a stream. What was sent survives a stop: when
+    the run fails (a stop, a transport or planning error after streaming began), no run
+    directory is written, and a file inside it is moved beside it instead, as
+    ``<run directory>.commands.jsonl`` (the error message says where). An absolute ``path`` is
+    outside the run directory and stays where it is.
     """
 
     name = "file"
@@ -34,6 +38,9 @@ class FileTransport(Transport):
             if run_dir is None:
                 raise TransportError("the file transport needs an absolute 'path' when there is no run directory")
             p = Path(run_dir.path(str(p)))
+            keep = getattr(run_dir, "keep", None)  # a RunDir: the stream outlives a failed run
+            if keep is not None:
+                keep(str(self.params.path or "commands.jsonl"), "the commands sent")
         self.target = p
         self.shown = str(self.params.path or "commands.jsonl")  # the run directory moves later
         self.tmp = p.with_name(f".{p.name}.partial")
