@@ -338,6 +338,12 @@ def _signals_deferred():
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 class _WriterLock:
     """``.NAME.lock`` beside a run directory, flock-ed while one ergoframe writes that run, so
     a second writer to the same ``out`` is refused instead of replacing the first one's run.
@@ -455,6 +461,7 @@ class RunDir:
                     self._claim()
                     self._check(self.out, self.overwrite)
                 self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=parent))
+                os.chmod(self.tmp, 0o777 & ~_umask())  # mkdtemp's 0700 would become the run's mode
         except BaseException as exc:  # a signal delivered as the block ends included
             self._cleanup()
             if isinstance(exc, OSError) and not isinstance(exc, OutputError):
