@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import signal
 import sys
@@ -287,6 +288,9 @@ def cmd_check(a) -> int:
     return 1 if failed else 0
 
 
+_NO_ROOM = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
 class _Stopped(BaseException):
     """A stop signal (SIGTERM, SIGHUP, …) as an exception, so whatever is being written is
     cleaned up on the way out (ergoframe.run.RunDir). Not an Exception: no ``except
@@ -353,6 +357,15 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(null, sys.stdout.fileno())
         os.close(null)
         return 1  # the output was cut short, as Python's own recipe reports it
+    except OSError as exc:
+        if exc.errno not in _NO_ROOM:
+            raise
+        # Outside a run directory's own writes (those are OutputErrors): e.g. a library's
+        # cache (numba's) written on the way.
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"ergoframe: error: a write{where} failed: {exc.strerror} (the disk is full or a quota is reached)",
+              file=sys.stderr)
+        return 1
     finally:
         restore()
 
