@@ -215,6 +215,7 @@ def test_a_number_out_of_range_names_the_file_and_field(tmp_path, run_cli, field
 
 
 @pytest.mark.parametrize("param", ["max_acceleration=[1e308, 1e308, 1e308, 1e308, 1e308, 1e308, 1e308]",
+                                   "max_acceleration=[1.0e8, 1.0e8, 1.0e8, 1.0e8, 1.0e8, 1.0e8, 1.0e8]",
                                    "board={center: [1e308, 0, 0]}"])
 def test_a_baxter_number_out_of_range_is_refused_before_planning(tmp_path, param):
     # Main: a MemoryError traceback (max_acceleration), "misses it by nan mm" (board centre).
@@ -410,6 +411,20 @@ def test_a_signal_while_writing_leaves_no_partial_directory(tmp_path, sig):
 
 
 # -- 8. messages that mislead ----------------------------------------------------------------
+def test_udp_with_no_listener_does_not_claim_the_arm_stopped(tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    code, _, err = cli("draw", "--robot", "baxter", "--text", "N", *FAST, "--backend-param",
+                       f"transport={{name: udp, params: {{port: {port}}}}}", "--out", tmp_path / "run", cwd=tmp_path)
+    assert code == 1
+    line = one_line(err, "transport failure", f"127.0.0.1:{port}", "may not have reached the arm")
+    assert "decelerated" not in line and "lifted the pen" not in line
+    assert not (tmp_path / "run").exists() and leftovers(tmp_path) == []
+
+
 def test_a_directory_as_image_says_so(tmp_path, run_cli):
     code, _, err = run_cli("draw", "--image", tmp_path, *FAST, "--out", tmp_path / "run")
     assert code == 1

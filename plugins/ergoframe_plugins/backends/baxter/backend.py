@@ -69,10 +69,15 @@ class BaxterBackend(Backend):
         finally:
             tr.close()
         if res.stopped:
-            raise StreamStopped(
-                f"stopped by {res.stopped} at t = {res.t[res.stop_tick]:.2f} s of the stream: the arm decelerated "
-                f"to standstill and lifted the pen; {len(res.t)} commands sent, no run directory written",
-                res.stopped, res)
+            failed = len(res.transport_errors)
+            if failed:  # only what the transport took can have moved the arm
+                done = (f"{len(res.t) - failed} of {len(res.t)} commands were sent without an error, so the braking "
+                        "and the pen lift may not have reached the arm (a robot that gets no commands holds its "
+                        "last position)")
+            else:
+                done = f"the arm decelerated to standstill and lifted the pen; {len(res.t)} commands sent"
+            raise StreamStopped(f"stopped by {res.stopped} at t = {res.t[res.stop_tick]:.2f} s of the stream: "
+                                f"{done}; no run directory written", res.stopped, res)
         return res
 
     def _summary(self, motion: Motion, ev: dict[str, Any], res: StreamResult) -> dict[str, Any]:

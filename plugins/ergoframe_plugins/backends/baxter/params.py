@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import ClassVar, Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from ergoframe.interfaces import PluginRef
 
@@ -15,6 +15,11 @@ __all__ = ["BaxterParams", "BoardParams", "TransportRef", "Vec3", "Vec7"]
 
 Vec3 = tuple[float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
+
+# Physically sensible per-joint limits (Baxter's own: ≈ 2–4 rad/s, a few rad/s², no published
+# jerk). Beyond them the timing is no longer a drawing: an acceleration far above the jerk
+# limit asks for a smoothing window of days (and gigabytes of samples), one far below for hours.
+LIMIT_RANGES = {"max_velocity": (0.01, 10.0), "max_acceleration": (0.01, 100.0), "max_jerk": (1.0, 10_000.0)}
 
 
 class BoardParams(BaseModel):
@@ -69,14 +74,15 @@ class BaxterParams(BaseModel):
 
     @field_validator("max_acceleration", "max_jerk", "max_velocity")
     @classmethod
-    def _seven_positive(cls, v):
+    def _seven_positive(cls, v, info: ValidationInfo):
         if v is None:
             return v
         if len(v) != 7:
             raise ValueError(f"needs 7 values (one per joint {', '.join(JOINTS)}), got {len(v)}")
-        bad = [f"{JOINTS[i]} = {x:g}" for i, x in enumerate(v) if not (np.isfinite(x) and x > 0)]
+        lo, hi = LIMIT_RANGES[info.field_name]
+        bad = [f"{JOINTS[i]} = {x:g}" for i, x in enumerate(v) if not (np.isfinite(x) and lo <= x <= hi)]
         if bad:
-            raise ValueError(f"every value must be a number > 0; got {', '.join(bad)}")
+            raise ValueError(f"every value must be a number from {lo:g} to {hi:g}; got {', '.join(bad)}")
         return v
 
     @model_validator(mode="after")
