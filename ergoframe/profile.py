@@ -36,7 +36,7 @@ from . import registry
 from .errors import PluginError, ProfileError, UnknownPluginError
 from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, quote, reported_error
 
-__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "YamlLimitError"]
+__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file", "YamlLimitError"]
 
 MAX_COEFFICIENTS = 200
 MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
@@ -460,26 +460,36 @@ def file_kind(mode: int) -> str:
     return "not a regular file"
 
 
-def _read_profile_text(path: Path) -> str:
+def read_yaml_file(path: Path, what: str = "robot profile") -> Any:
+    """The YAML document in ``path``, read within MAX_PROFILE_BYTES and MAX_YAML_VALUES (checked
+    before it is parsed, resp. expanded). Any problem is a one-line ProfileError naming the file
+    (``what`` it should be: "robot profile", "grid", …)."""
     why = _not_a_file(path)
     if why == "no such file":
-        raise ProfileError(f"{path}: no such robot profile file")
-    if why is not None:
-        raise ProfileError(f"{path}: {why.replace('a file', 'a robot profile file')}")
+        raise ProfileError(f"{path}: no such {what} file")
+    if why is not None:  # never opened: a FIFO would block the read
+        raise ProfileError(f"{path}: {why.replace('a file', f'a {what} file')}")
     size = path.stat().st_size
     if size > MAX_PROFILE_BYTES:  # before reading: a 50 MB flow list takes minutes to parse
-        raise ProfileError(f"{path}: {size:,} bytes; a robot profile is at most {MAX_PROFILE_BYTES:,}")
+        raise ProfileError(f"{path}: {size:,} bytes; a {what} file is at most {MAX_PROFILE_BYTES:,}")
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_PROFILE_BYTES + 1)
     except OSError as exc:
         raise ProfileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if len(raw) > MAX_PROFILE_BYTES:  # grew since stat
-        raise ProfileError(f"{path}: more than {MAX_PROFILE_BYTES:,} bytes; a robot profile is at most that")
+        raise ProfileError(f"{path}: more than {MAX_PROFILE_BYTES:,} bytes; a {what} file is at most that")
     try:
-        return raw.decode("utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ProfileError(f"{path}: not valid YAML (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+    try:
+        return load_yaml(text)
+    except YamlLimitError as exc:
+        raise ProfileError(f"{path}: {exc}; a {what} file is far smaller") from None
+    except yaml.YAMLError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ProfileError(f"{path}: not valid YAML ({first})") from None
 
 
 def load_profile(robot: str | Path) -> Profile:
@@ -496,14 +506,7 @@ def load_profile(robot: str | Path) -> Profile:
                 " A path to a .yaml profile works too."
             )
         path = table[text][0]
-    source = _read_profile_text(path)
-    try:
-        data = load_yaml(source)
-    except YamlLimitError as exc:
-        raise ProfileError(f"{path}: {exc}; a robot profile is far smaller") from None
-    except yaml.YAMLError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ProfileError(f"{path}: not valid YAML ({first})") from None
+    data = read_yaml_file(path)
     if not isinstance(data, dict):
         raise ProfileError(f"{path}: a robot profile must be a YAML mapping, got {type(data).__name__}")
     try:

@@ -18,7 +18,6 @@ from typing import Annotated, Callable, Literal, Optional, Union
 
 import cv2
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import render
@@ -26,6 +25,7 @@ from .basis import Basis
 from .draw import draw
 from .errors import OutputError, ProfileError, UsageError, param
 from .interfaces import describe_validation
+from .profile import read_yaml_file
 from .run import Run
 from .target import Target, render_text
 
@@ -137,13 +137,9 @@ def load_grid(path: str | Path | None = None) -> Grid:
         with resources.as_file(resources.files("ergoframe") / GRID_FILE) as p:
             return load_grid(p)
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise UsageError(f"{param('grid')} {path}: no such grid file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ProfileError(f"{path}: not valid YAML ({first})") from None
+    data = read_yaml_file(path, "grid")  # bounded like a profile
     if not isinstance(data, dict):
         raise ProfileError(f"{path}: a grid must be a YAML mapping, got {type(data).__name__}")
     try:

@@ -309,8 +309,10 @@ def write_atomic(path: Path, data: bytes) -> None:
 def _run_files(out: Path) -> set[str]:
     """The files a run directory was written with: its summary's ``files``, or the contract's
     for a run written before summary.json listed them."""
-    try:
-        files = json.loads((out / "summary.json").read_text()).get("files")
+    path = out / "summary.json"
+    try:  # a user's own summary.json may be anything: a FIFO, gigabytes
+        ours = path.is_file() and path.stat().st_size <= MAX_SUMMARY_BYTES
+        files = json.loads(path.read_text()).get("files") if ours else None
     except (OSError, ValueError, AttributeError, RecursionError):
         files = None
     if isinstance(files, list) and all(isinstance(f, str) for f in files):
