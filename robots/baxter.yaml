@@ -13,7 +13,7 @@ backend:
       up: [0.0, 0.0, 1.0]
     pen_length: 0.12            # marker tip past right_gripper along its z, m
     pen_lift: 0.03              # pen-up height, m
-    pen_speed: 0.05             # touch-down and lift speed, m/s
+    approach_speed: 0.05        # touch-down and lift speed, m/s
     # position_limits / max_velocity: the URDF's unless narrowed here (7 values, s0 … w2).
     # No published acceleration / jerk limits exist: these are deliberately moderate
     # (MoveIt's Baxter config uses 1 rad/s² for planning; the drawing needs a few).

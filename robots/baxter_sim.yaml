@@ -25,7 +25,7 @@ backend:
       up: [0.0, 0.0, 1.0]
     pen_length: 0.12            # pen tip past right_gripper along its z, m
     pen_lift: 0.03
-    pen_speed: 0.05
+    approach_speed: 0.05
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²
     max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]  # rad/s³
     control_rate: 100           # Hz
