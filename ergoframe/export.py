@@ -10,13 +10,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
 from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, InputError, UsageError, param
 from .interfaces import Job, Plan, Problem
 from .profile import build, load_profile
-from .run import Run, RunDir, write_contract
+from .run import Run, RunDir, Settings, _user_error, write_contract
 from .target import Target
 
 __all__ = ["export"]
@@ -61,7 +62,11 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
     backend = build("backend", profile.backend.name, profile)
 
     # The run's settings, over the span of its executed path (a backend may retime the plan).
-    settings = run.settings.model_copy(update={"duration": float(t[-1])})
+    try:  # validated like the run's own settings: a tampered t column is not a duration
+        settings = Settings.model_validate({**run.settings.model_dump(), "duration": float(t[-1])})
+    except ValidationError as exc:
+        raise InputError(f"{run.path / 'trajectory.csv'}: the path spans {float(t[-1]):.4g} s, which is not a "
+                         f"drawing's duration ({_user_error(Settings, exc).render()})") from None
     basis = Basis(settings.coefficients, size)
     problem = Problem(basis=basis, phik=target.phi_k(basis), duration=settings.duration, dt=settings.dt,
                       x0=dyn.initial_state(xy[0]), seed=settings.seed)

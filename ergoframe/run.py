@@ -26,6 +26,7 @@ import os
 import platform
 import shutil
 import signal
+import stat
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -52,6 +53,7 @@ SCHEMA_FILE = "summary.schema.json"
 SCHEMA_PATH = Path(__file__).with_name(SCHEMA_FILE)
 METRIC_ROWS = 3000  # metric.csv rows at most
 MAX_TARGET_SIDE = 16_384  # target.png is TARGET_WIDTH_PX wide, at most MAX_ASPECT times that high
+MAX_TABLE_BYTES = 2**30  # trajectory.csv of MAX_STEPS samples with a backend's columns is far less
 MAX_SUMMARY_BYTES = 16 * 2**20  # a summary.json larger than this is not one ergoframe wrote
 
 
@@ -440,7 +442,7 @@ class RunDir:
         names = {p.name for p in out.iterdir()}
         if not names:
             return
-        if "summary.json" not in names:
+        if "summary.json" not in names or not stat.S_ISREG(os.lstat(out / "summary.json").st_mode):
             raise OutputError(f"{param('out')} {out}: is a non-empty directory that is not an ergoframe run; "
                               "choose a new path")
         foreign = sorted(names - _run_files(out))
@@ -707,6 +709,9 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def _read_table(path: Path, needed: tuple[str, ...]) -> dict[str, np.ndarray]:
+    size = path.stat().st_size
+    if size > MAX_TABLE_BYTES:
+        raise InputError(f"{path}: {size:,} bytes; a run's table is at most {MAX_TABLE_BYTES:,}")
     try:
         cols = read_csv(path)
     except (ValueError, IndexError, UnicodeDecodeError) as exc:

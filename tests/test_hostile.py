@@ -165,6 +165,15 @@ def test_overwrite_keeps_a_users_sibling_and_the_umask(tmp_path, run_cli):
     assert sorted(p.name for p in tmp_path.iterdir()) == [".run.old", "run"]
 
 
+def test_a_fifo_named_summary_json_in_out_does_not_block(tmp_path):
+    (tmp_path / "proj").mkdir()
+    os.mkfifo(tmp_path / "proj" / "summary.json")
+    code, _, err = cli("draw", "--text", "N", *FAST, "--out", tmp_path / "proj", cwd=tmp_path, timeout=20)
+    assert code == 1
+    one_line(err, "--out", "not an ergoframe run")
+    assert [p.name for p in (tmp_path / "proj").iterdir()] == ["summary.json"]
+
+
 # -- 2. concurrent runs ----------------------------------------------------------------------
 def test_two_runs_started_together_get_two_directories(tmp_path):
     procs = [started("draw", "--text", "N", *FAST, "--quiet", cwd=tmp_path) for _ in range(2)]
@@ -330,6 +339,17 @@ def test_export_of_a_tampered_summary_is_refused(a_run, tmp_path, run_cli, chang
     code, _, err = run_cli("export", run, "--robot", "plotter", "--out", tmp_path / "out")
     assert code == 1
     one_line(err, str(run / "summary.json"), field)
+    assert not (tmp_path / "out").exists()
+
+
+def test_export_of_a_tampered_trajectory_time_is_refused(a_run, tmp_path, run_cli):
+    run = tampered(a_run, tmp_path)
+    rows = (run / "trajectory.csv").read_text().splitlines()
+    rows[-1] = ",".join(["1e308", *rows[-1].split(",")[1:]])
+    (run / "trajectory.csv").write_text("\n".join(rows) + "\n")
+    code, _, err = run_cli("export", run, "--robot", "plotter", "--out", tmp_path / "out")
+    assert code == 1
+    one_line(err, str(run / "trajectory.csv"), "1e+308 s")
     assert not (tmp_path / "out").exists()
 
 
