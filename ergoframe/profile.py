@@ -36,13 +36,14 @@ from . import registry
 from .errors import PluginError, ProfileError, UnknownPluginError
 from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, quote, reported_error
 
-__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file", "YamlLimitError"]
+__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file",
+           "YamlLimitError"]
 
 MAX_COEFFICIENTS = 200
 MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
 MAX_SEED = 2**63 - 1  # seeds fit a signed 64-bit integer (numpy, other languages)
 
-# What a profile may hold (see "Validation at load" in docs/plugins.md). The shipped profiles
+# What a profile may hold (docs/plugins.md, "Robot profiles"). The shipped profiles
 # are ~2 KB; these bounds are checked before the YAML is parsed / expanded, so a hostile file
 # costs no more than reading this many bytes.
 MAX_PROFILE_BYTES = 256 * 1024
@@ -250,12 +251,12 @@ def _out_of_range(value: Any, path: tuple = ()) -> str | None:
     outside MAGNITUDE_RANGE, naming its dotted path; None when every number is fine."""
     if isinstance(value, bool):
         return None
+    if isinstance(value, int) and abs(value) <= MAX_SEED:
+        return None  # whole numbers are counts, seeds, ports: bounded by their own fields
     if isinstance(value, (int, float)):
         lo, hi = MAGNITUDE_RANGE
-        x = abs(float(value)) if math.isfinite(float(value)) else math.inf
-        if isinstance(value, int) and abs(value) <= MAX_SEED and (value == 0 or abs(value) >= 1):
-            return None  # whole numbers are counts, seeds, ports: bounded by their own fields
-        if x == 0 or lo <= x <= hi:
+        x = abs(float(value)) if isinstance(value, float) else math.inf
+        if x == 0 or lo <= x <= hi:  # inf and nan fail both
             return None
         where = ".".join(map(str, path))
         return (f"'{where}' must be a finite number of magnitude {lo:g} … {hi:g} (or 0); "
@@ -496,7 +497,7 @@ def load_profile(robot: str | Path) -> Profile:
     """A profile by name or by path to a YAML file, validated with every plugin section."""
     text = str(robot)
     path = Path(text)
-    if not (text.endswith((".yaml", ".yml")) or path.exists() or "/" in text):
+    if not (text.endswith((".yaml", ".yml")) or path.is_file() or "/" in text):
         table = profile_paths()
         if text not in table:
             close = difflib.get_close_matches(text, list(table), n=1)

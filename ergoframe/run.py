@@ -40,7 +40,8 @@ from pydantic.json_schema import SkipJsonSchema
 
 from . import __version__, render
 from .errors import ErgoframeError, InputError, OutputError, PlanningError, UsageError, param
-from .profile import CANVAS_RANGE, DT_RANGE, MAX_ASPECT, MAX_DURATION, MAX_COEFFICIENTS, MAX_SEED, MAX_STEPS, PEN_WIDTH_RANGE
+from .profile import (CANVAS_RANGE, DT_RANGE, MAX_ASPECT, MAX_COEFFICIENTS, MAX_DURATION, MAX_SEED, MAX_STEPS,
+                      PEN_WIDTH_RANGE)
 
 __all__ = ["CONTRACT", "SCHEMA_VERSION", "SCHEMA_PATH", "MAX_STEPS", "Settings", "Summary", "CanvasSize",
            "Run", "Trajectory", "RunDir", "write_contract", "summary_schema", "uniform_path", "likeness",
