@@ -151,6 +151,16 @@ def test_out_never_replaces_a_directory_holding_user_files(tmp_path, run_cli, mo
     assert leftovers(tmp_path) == []
 
 
+@pytest.mark.parametrize("overwrite", [[], ["--overwrite"]])
+def test_an_earlier_run_the_user_added_a_file_to_is_kept(a_run, tmp_path, run_cli, overwrite):
+    run = tampered(a_run, tmp_path)
+    (run / "notes.txt").write_text("mine")
+    code, _, err = run_cli("draw", "--text", "N", *FAST, "--out", run, *overwrite)
+    assert code == 1
+    one_line(err, "--out", "notes.txt")
+    assert (run / "notes.txt").read_text() == "mine" and (run / "summary.json").is_file()
+
+
 def test_overwrite_keeps_a_users_sibling_and_the_umask(tmp_path, run_cli):
     (tmp_path / ".run.old").mkdir()
     (tmp_path / ".run.old" / "mine.txt").write_text("mine")
