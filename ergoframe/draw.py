@@ -14,7 +14,7 @@ import numpy as np
 
 from . import registry
 from .basis import Basis
-from .errors import IncompatibleError, PlanningError, UsageError, param
+from .errors import ErgoframeError, IncompatibleError, PlanningError, UsageError, param
 from .interfaces import Job, Plan, Problem
 from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
@@ -63,6 +63,23 @@ def compatible_controllers(dynamics) -> list[str]:
     return ok
 
 
+def _fit_dynamics(profile: Profile, s: Settings) -> Settings:
+    """The profile's default dynamics model, or, when the chosen controller cannot drive it, the
+    first other model the profile configures that it can (a stroke planner on a robot whose
+    default is a pen with inertia). Unchanged when none fits: _draw then says why."""
+    try:
+        cls = registry.load("controller", s.controller)
+        if cls.unsupported_reason(build("dynamics", s.dynamics, profile)) is None:
+            return s
+        for name in profile.dynamics:
+            if name != s.dynamics and name in registry.names("dynamics") \
+                    and cls.unsupported_reason(build("dynamics", name, profile)) is None:
+                return s.model_copy(update={"dynamics": name})
+    except ErgoframeError:
+        pass  # an unknown or broken plugin is reported by _draw, in its words
+    return s
+
+
 def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, float]:
     """Plan, timed, and check what came back: a Plan of the right shapes, finite throughout."""
     t0 = time.perf_counter()
@@ -97,13 +114,16 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                               overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
                          controller=controller, dynamics=dynamics, seed=seed)
+    if dynamics is None:
+        s = _fit_dynamics(profile, s)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast)
 
-    return _draw(profile, s, source, target, backend_params, out, overwrite, progress)
+    return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey)
 
 
-def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress) -> Result:
+def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress,
+          original=None) -> Result:
     dyn = build("dynamics", s.dynamics, profile)
     ctl_cls = registry.load("controller", s.controller)
     why = ctl_cls.unsupported_reason(dyn)
@@ -120,7 +140,7 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     phik = target.phi_k(basis)
     start = np.asarray(profile.draw.start, dtype=float) * np.asarray(profile.size)
     problem = Problem(basis=basis, phik=phik, duration=s.duration, dt=s.dt,
-                      x0=dyn.initial_state(start), seed=s.seed)
+                      x0=dyn.initial_state(start), seed=s.seed, target=target.density)
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,
               dynamics=dyn, seed=s.seed)
 
@@ -133,5 +153,5 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{s.controller}"
     with RunDir(out, overwrite=overwrite, unique=unique) as run:
         execution = backend.execute(plan, job, run)
-        summary = write_contract(run, job, plan, execution, s, plan_seconds)
+        summary = write_contract(run, job, plan, execution, s, plan_seconds, original=original)
     return Result(out=run.out, summary=summary.to_json(), record=summary)
