@@ -6,6 +6,7 @@ import inspect
 import json
 import re
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -270,7 +271,7 @@ def test_a_backend_declares_its_flags(run_cli, monkeypatch):
         seen.update(robot=robot, **kw)
         raise UsageError("stop here")
 
-    monkeypatch.setattr(ergoframe.draw, "draw", fake_draw)
+    monkeypatch.setattr(sys.modules["ergoframe.draw"], "draw", fake_draw)  # the module, not the function
     code, _, err = run_cli("draw", "--robot", "baxter_sim", "--gui", "--frames", "5", "--backend-param",
                            "gravity=false")
     assert code == 2 and "stop here" in err
@@ -323,7 +324,7 @@ def test_default_run_names_are_unique(tmp_path, monkeypatch):
     import ergoframe.draw
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(ergoframe.draw.time, "strftime", lambda fmt: "20250101-120000")  # the same second
+    monkeypatch.setattr(sys.modules["ergoframe.draw"].time, "strftime", lambda fmt: "20250101-120000")  # the same second
     a = draw("canvas", text="N", duration=1, coefficients=5)
     b = draw("canvas", text="N", duration=1, coefficients=5)
     assert a.out != b.out and b.out.name == f"{a.out.name}-2"
