@@ -30,10 +30,11 @@ from pathlib import Path
 from typing import Any, Callable, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from . import registry
-from .errors import PluginError, ProfileError, UnknownPluginError
+from .errors import PluginError, ProfileError, UnknownPluginError, UsageError
 from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, quote, reported_error
 
 __all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file",
@@ -102,6 +103,9 @@ class DrawDefaults(_Strict):
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
     contrast: Literal["auto", "none", "clahe"] = "auto"
+    fit: str = Field("contain", description="how an image fits the canvas: contain (whole image, white "
+                     "margins), cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 "
+                     "(that box, fractions of the image's width and height from its top-left corner)")
     seed: int = Field(0, ge=0, le=MAX_SEED)
     start: tuple[float, float] = Field((0.5, 0.5), description="pen start, fractions of the canvas")
 
@@ -114,6 +118,16 @@ class DrawDefaults(_Strict):
         if self.duration / self.dt > MAX_STEPS:
             raise ValueError(f"duration / dt is {self.duration / self.dt:.3g} steps; at most {MAX_STEPS:,}")
         return self
+
+    @field_validator("fit")
+    @classmethod
+    def _fit(cls, value: str) -> str:
+        from .target import FIT_HELP, fit_spec  # checked here: a bad draw.fit fails when the profile loads
+
+        try:
+            return fit_spec(value)
+        except UsageError:
+            raise PydanticCustomError("fit", f"is not a fit. {FIT_HELP}") from None
 
 
 class PluginChoice(_Strict):
