@@ -113,7 +113,7 @@ def _bad_inputs(tmp_path):
     (tmp_path / "a_file").write_text("in the way")
     canvas = (ROOT / "robots" / "canvas.yaml").read_text()
     (tmp_path / "wrongtype.yaml").write_text(canvas.replace("duration: 120", "duration: soon"))
-    (tmp_path / "negative.yaml").write_text(canvas.replace("single_integrator: {pen_speed: 0.75}", "single_integrator: {pen_speed: -2}"))
+    (tmp_path / "negative.yaml").write_text(canvas.replace("dynamics:\n", "dynamics:\n  single_integrator: {pen_speed: -2}\n"))
     (tmp_path / "unknownkey.yaml").write_text(canvas + "colour: red\n")
     (tmp_path / "notyaml.yaml").write_text("name: [unclosed\n")
     return [
