@@ -239,7 +239,13 @@ def _backend_params(a) -> dict:
 def cmd_draw(a) -> int:
     from .draw import draw
 
-    update, bar = _progress(a.quiet)
+    bar_update, bar = _progress(a.quiet)
+
+    def update(frac: float) -> None:  # called by the controller between chunks of its plan
+        _raise_received()
+        if bar_update is not None:
+            bar_update(frac)
+
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
@@ -392,21 +398,32 @@ class _Stopped(BaseException):
         self.signum = signum
 
 
+# The stop signal last received. An exception raised in a signal handler can be swallowed when
+# it lands inside a C callback (numba compiling a kernel: llvmlite's object-cache hook prints
+# it and goes on), and the plan would run to its end; the progress callback raises it again.
+_received: list[int] = []
+
+
 def _stop_on_signals():
-    """Every catchable stop signal whose action is the default (not one the caller ignores,
-    e.g. SIGHUP under nohup) raises _Stopped; SIGINT stays Python's KeyboardInterrupt.
-    Returns a function restoring the previous handlers."""
+    """SIGINT raises KeyboardInterrupt, every other catchable stop signal whose action is the
+    default (not one the caller ignores, e.g. SIGHUP under nohup) raises _Stopped; each is
+    remembered for :func:`_raise_received`. Returns a function restoring the previous handlers."""
     from .run import STOP_SIGNALS
 
+    _received.clear()
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
 
     def handler(signum, frame):
+        _received.append(signum)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise _Stopped(signum)
 
     old = {}
     for s in STOP_SIGNALS:
-        if s != signal.SIGINT and signal.getsignal(s) is signal.SIG_DFL:
+        current = signal.getsignal(s)
+        if current is signal.SIG_DFL or (s == signal.SIGINT and current is signal.default_int_handler):
             old[s] = signal.signal(s, handler)
 
     def restore():
@@ -414,6 +431,13 @@ def _stop_on_signals():
             signal.signal(s, h)
 
     return restore
+
+
+def _raise_received() -> None:
+    """Raise the stop a signal asked for, if its own exception got lost (see _received)."""
+    if _received:
+        signum = _received[-1]
+        raise KeyboardInterrupt if signum == signal.SIGINT else _Stopped(signum)
 
 
 def _notes(exc: BaseException) -> str:
@@ -426,12 +450,12 @@ def main(argv: list[str] | None = None) -> int:
 
     one_line_warnings()  # a deprecated profile key: one line on stderr, not a source quote
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser(_backend_class(argv))
-    a = ap.parse_args(argv)
-    if a.command is None:
-        a = ap.parse_args(["draw", *argv])
     restore = _stop_on_signals()
     try:
+        ap = build_parser(_backend_class(argv))  # loads the profile: a stop may come already
+        a = ap.parse_args(argv)
+        if a.command is None:
+            a = ap.parse_args(["draw", *argv])
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
                 "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare}[a.command](a)
     except ErgoframeError as exc:

@@ -62,6 +62,10 @@ MAX_DURATION = 86_400.0  # s: a day of drawing
 # magnitude in this range. Nothing a drawing robot is configured with lies outside it, in SI
 # or the plugin's own units; a number beyond it (1e308, 1e-308) only overflows somewhere later.
 MAGNITUDE_RANGE = (1e-12, 1e9)
+# A plugin parameter named after a profile-level quantity is that quantity (docs/glossary.md):
+# wherever it is set, it has the profile's range (a pen speed of 1e9 m/s is as wrong in
+# dynamics.single_integrator as in pen.speed).
+QUANTITY_RANGES = {"pen_speed": (*PEN_SPEED_RANGE, "m/s"), "pen_width": (*PEN_WIDTH_RANGE, "m")}
 
 
 class _Strict(BaseModel):
@@ -339,6 +343,11 @@ def _prepare(kind: str, name: str, params: Mapping[str, Any], where: str,
     for key in kwargs:  # what the profile sets (a plugin's own defaults are its author's)
         value = getattr(model, key, None)
         bad = None if isinstance(value, PluginRef) else _out_of_range(value, (where, key))
+        if bad is None and key in QUANTITY_RANGES and isinstance(value, (int, float)):
+            lo, hi, unit = QUANTITY_RANGES[key]  # the same quantity as the profile's: the same range
+            if not lo <= value <= hi:
+                bad = (f"'{where}.{key}' must be from {lo:g} to {hi:g} {unit}, as '{PROFILE_QUANTITIES[key]}'; "
+                       f"got {quote(value)}")
         if bad is not None:
             raise ProfileError(f"{label(key)}: {bad}")
     for path, ref in _refs(model):

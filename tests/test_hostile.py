@@ -207,7 +207,7 @@ def test_a_second_writer_to_the_same_out_is_refused(tmp_path):
 
 
 # -- 3 and 5. numbers: finite and physically sensible, checked when the profile loads ----------
-@pytest.mark.parametrize("speed", [1e308, float("inf")])
+@pytest.mark.parametrize("speed", [1e308, float("inf"), 1e9])
 def test_a_pen_speed_of_1e308_is_refused_at_load_not_spun_on(tmp_path, speed):
     # Main spun in the compiled reflection loop for more than ten minutes, ignoring SIGINT.
     p = profile(tmp_path, dynamics__single_integrator={"max_speed": speed})
@@ -215,6 +215,46 @@ def test_a_pen_speed_of_1e308_is_refused_at_load_not_spun_on(tmp_path, speed):
     assert code == 1
     one_line(err, str(p), "single_integrator")
     assert not (tmp_path / "run").exists() and leftovers(tmp_path) == []
+
+
+def test_sigint_stops_a_long_plan_within_a_second(tmp_path):
+    # The fastest pen a profile may state, on a long fine plan. A regression guard: main met it
+    # on this, but not on the spinning speeds above (it ignored SIGINT there).
+    p = profile(tmp_path, dynamics__single_integrator={"max_speed": 10.0}, draw__duration=300, draw__dt=0.001)
+    proc = started("draw", "--robot", p, "--text", "N", "-K", "10", "--out", tmp_path / "run", cwd=tmp_path)
+    try:
+        time.sleep(3.0)  # imported, profile loaded: planning
+        assert proc.poll() is None, proc.communicate()
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        seconds = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and seconds < 1.0, (seconds, err[-2000:])
+    one_line(err, "interrupted")
+    assert not (tmp_path / "run").exists() and leftovers(tmp_path) == []
+
+
+def test_a_sigint_swallowed_inside_a_callback_still_stops_the_plan(tmp_path, run_cli, monkeypatch):
+    # Seen once: SIGINT during numba's first compile of E-iSAC's kernel landed in llvmlite's
+    # object-cache callback, which printed the KeyboardInterrupt and went on; the plan ran to
+    # its end and the run was written. The next progress call of the plan must stop it.
+    import ergoframe.cli as cli_module
+
+    def swallowing_draw(robot, progress=None, **kw):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)  # the handler runs here
+        except KeyboardInterrupt:
+            pass  # what the C callback did
+        progress(0.5)
+        raise AssertionError("the plan went on after SIGINT")
+
+    monkeypatch.setattr(sys.modules["ergoframe.draw"], "draw", swallowing_draw)
+    code, _, err = run_cli("draw", "--text", "N", *FAST, "--out", tmp_path / "run")
+    assert code == 130 and cli_module._received == [signal.SIGINT]
+    one_line(err, "interrupted")
 
 
 @pytest.mark.parametrize("field, value", [
