@@ -113,7 +113,7 @@ def _bad_inputs(tmp_path):
     (tmp_path / "a_file").write_text("in the way")
     canvas = (ROOT / "robots" / "canvas.yaml").read_text()
     (tmp_path / "wrongtype.yaml").write_text(canvas.replace("duration: 120", "duration: soon"))
-    (tmp_path / "negative.yaml").write_text(canvas.replace("dynamics:\n", "dynamics:\n  single_integrator: {pen_speed: -2}\n"))
+    (tmp_path / "negative.yaml").write_text(canvas.replace("speed: 0.75}", "speed: -2}"))
     (tmp_path / "unknownkey.yaml").write_text(canvas + "colour: red\n")
     (tmp_path / "notyaml.yaml").write_text("name: [unclosed\n")
     return [
@@ -126,7 +126,7 @@ def _bad_inputs(tmp_path):
         (["--dynamics", "single_integrater"], 2, ["unknown dynamics", "Did you mean 'single_integrator'"]),
         (["--robot", "baxtr_unknown"], 2, ["unknown robot 'baxtr_unknown'", "canvas"]),
         (["--robot", tmp_path / "wrongtype.yaml"], 1, ["wrongtype.yaml", "'draw.duration'", "'soon'"]),
-        (["--robot", tmp_path / "negative.yaml"], 1, ["'dynamics.single_integrator.pen_speed'", "greater than 0", "-2"]),
+        (["--robot", tmp_path / "negative.yaml"], 1, ["'pen.speed'", "greater than or equal to 0.000001", "-2"]),
         (["--robot", tmp_path / "unknownkey.yaml"], 1, ["unknownkey.yaml", "'colour'", "not a known field"]),
         (["--robot", tmp_path / "notyaml.yaml"], 1, ["notyaml.yaml", "not valid YAML"]),
         (["--robot", tmp_path / "nofile.yaml"], 1, ["nofile.yaml", "no such robot profile"]),
@@ -135,7 +135,7 @@ def _bad_inputs(tmp_path):
         (["--duration", "abc"], 2, ["--duration must be a number", "'abc'"]),
         (["--coefficients", "0"], 2, ["--coefficients", "between 1 and 200", "Got 0"]),
         (["--coefficients", "100000"], 2, ["--coefficients", "between 1 and 200"]),
-        (["--dt", "0"], 2, ["--dt", "between 1e-05 and 10"]),
+        (["--dt", "0"], 2, ["--dt", "> 0"]),
         (["--sample", "portrat"], 2, ["no sample named 'portrat'", "Did you mean 'portrait'"]),
         (["--text", " "], 2, ["--text", "empty"]),
         (["--dynamics", "damped_spring"], 2, ["cannot drive dynamics 'damped_spring'", "Controllers that can"]),
