@@ -135,7 +135,7 @@ def _bad_inputs(tmp_path):
         (["--duration", "abc"], 2, ["--duration must be a number", "'abc'"]),
         (["--coefficients", "0"], 2, ["--coefficients", "between 1 and 200", "Got 0"]),
         (["--coefficients", "100000"], 2, ["--coefficients", "between 1 and 200"]),
-        (["--dt", "0"], 2, ["--dt", "> 0"]),
+        (["--dt", "0"], 2, ["--dt", "between 1e-05 and 10"]),
         (["--sample", "portrat"], 2, ["no sample named 'portrat'", "Did you mean 'portrait'"]),
         (["--text", " "], 2, ["--text", "empty"]),
         (["--dynamics", "damped_spring"], 2, ["cannot drive dynamics 'damped_spring'", "Controllers that can"]),
