@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
+import signal
 import sys
+import threading
 
 from .errors import ErgoframeError
 
@@ -200,20 +203,33 @@ def _backend_class(argv: list[str]):
         return None
 
 
+MAX_PARAM_BYTES = 64 * 1024  # one --backend-param value; a whole profile is ~2 KB
+MAX_PARAM_VALUES = 10_000  # its values after YAML aliases are expanded
+
+
 def _backend_params(a) -> dict:
     import yaml
 
     from .errors import UsageError
+    from .interfaces import quote
+    from .profile import YamlLimitError, load_yaml
 
     out = {}
     for item in a.backend_param:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise UsageError(f"--backend-param: expected KEY=VALUE, got {item!r}")
+            raise UsageError(f"--backend-param: expected KEY=VALUE, got {quote(item)}")
+        key = key.strip()
+        shown = key if len(key) <= 40 else key[:39] + "…"
+        if len(value.encode("utf-8", "surrogateescape")) > MAX_PARAM_BYTES:
+            raise UsageError(f"--backend-param {shown}: the value is {len(value):,} characters; "
+                             f"at most {MAX_PARAM_BYTES:,} bytes are read")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key] = load_yaml(value, MAX_PARAM_VALUES)
+        except YamlLimitError as exc:
+            raise UsageError(f"--backend-param {shown}: {exc}") from None
         except yaml.YAMLError:
-            raise UsageError(f"--backend-param {key}: {value!r} is not a YAML value") from None
+            raise UsageError(f"--backend-param {shown}: {quote(value)} is not a YAML value") from None
     for dest, value in vars(a).items():  # the backend's own flags
         if dest.startswith("backend:") and value is not None:
             out[dest.split(":", 1)[1]] = value
@@ -223,7 +239,13 @@ def _backend_params(a) -> dict:
 def cmd_draw(a) -> int:
     from .draw import draw
 
-    update, bar = _progress(a.quiet)
+    bar_update, bar = _progress(a.quiet)
+
+    def update(frac: float) -> None:  # called by the controller between chunks of its plan
+        _raise_received()
+        if bar_update is not None:
+            bar_update(frac)
+
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
@@ -363,29 +385,104 @@ def cmd_check(a) -> int:
     return 1 if failed else 0
 
 
+_NO_ROOM = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
+class _Stopped(BaseException):
+    """A stop signal (SIGTERM, SIGHUP, …) as an exception, so whatever is being written is
+    cleaned up on the way out (ergoframe.run.RunDir). Not an Exception: no ``except
+    Exception`` may swallow it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+# The stop signal last received. An exception raised in a signal handler can be swallowed when
+# it lands inside a C callback (numba compiling a kernel: llvmlite's object-cache hook prints
+# it and goes on), and the plan would run to its end; the progress callback raises it again.
+_received: list[int] = []
+
+
+def _stop_on_signals():
+    """SIGINT raises KeyboardInterrupt, every other catchable stop signal whose action is the
+    default (not one the caller ignores, e.g. SIGHUP under nohup) raises _Stopped; each is
+    remembered for :func:`_raise_received`. Returns a function restoring the previous handlers."""
+    from .run import STOP_SIGNALS
+
+    _received.clear()
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum, frame):
+        _received.append(signum)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise _Stopped(signum)
+
+    old = {}
+    for s in STOP_SIGNALS:
+        current = signal.getsignal(s)
+        if current is signal.SIG_DFL or (s == signal.SIGINT and current is signal.default_int_handler):
+            old[s] = signal.signal(s, handler)
+
+    def restore():
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def _raise_received() -> None:
+    """Raise the stop a signal asked for, if its own exception got lost (see _received)."""
+    if _received:
+        signum = _received[-1]
+        raise KeyboardInterrupt if signum == signal.SIGINT else _Stopped(signum)
+
+
+def _notes(exc: BaseException) -> str:
+    """The notes a library added to an exception (e.g. where a kept file went), on the same line."""
+    return "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
+
+
 def main(argv: list[str] | None = None) -> int:
     from .errors import one_line_warnings
 
     one_line_warnings()  # a deprecated profile key: one line on stderr, not a source quote
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser(_backend_class(argv))
-    a = ap.parse_args(argv)
-    if a.command is None:
-        a = ap.parse_args(["draw", *argv])
+    restore = _stop_on_signals()
     try:
+        ap = build_parser(_backend_class(argv))  # loads the profile: a stop may come already
+        a = ap.parse_args(argv)
+        if a.command is None:
+            a = ap.parse_args(["draw", *argv])
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
                 "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare}[a.command](a)
     except ErgoframeError as exc:
-        print(f"ergoframe: error: {exc.render(FLAGS)}", file=sys.stderr)
+        print(f"ergoframe: error: {exc.render(FLAGS)}{_notes(exc)}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("ergoframe: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"ergoframe: interrupted{_notes(exc)}", file=sys.stderr)
         return 130
+    except _Stopped as exc:
+        print(f"ergoframe: stopped by {signal.Signals(exc.signum).name}{_notes(exc)}", file=sys.stderr)
+        return 128 + exc.signum
     except BrokenPipeError:  # `ergoframe list | head`: the reader left before the end
         null = os.open(os.devnull, os.O_WRONLY)  # so the exit-time flush has somewhere to go
         os.dup2(null, sys.stdout.fileno())
         os.close(null)
         return 1  # the output was cut short, as Python's own recipe reports it
+    except OSError as exc:
+        if exc.errno not in _NO_ROOM:
+            raise
+        # Outside a run directory's own writes (those are OutputErrors): e.g. a library's
+        # cache (numba's) written on the way.
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"ergoframe: error: a write{where} failed: {exc.strerror} (the disk is full or a quota is reached)",
+              file=sys.stderr)
+        return 1
+    finally:
+        restore()
 
 
 if __name__ == "__main__":
