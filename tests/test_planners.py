@@ -25,7 +25,7 @@ PLANNERS = ("classic", "salient")
 def _problem(grey, duration=60.0, dt=0.002, K=50, speed=0.75, with_target=True, start=(0.09, 0.1)):
     tgt = Target.from_grey(grey, SIZE, "test")
     b = Basis(K, SIZE)
-    dyn = SingleIntegrator(max_speed=speed)
+    dyn = SingleIntegrator(pen_speed=speed)
     pb = Problem(basis=b, phik=tgt.phi_k(b), duration=duration, dt=dt, x0=dyn.initial_state(np.array(start)),
                  target=tgt.density if with_target else None)
     return pb, dyn

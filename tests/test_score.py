@@ -28,7 +28,7 @@ LOWER = ("metric", "metric_ratio")
 def _plan(controller, grey, duration=40.0, dt=0.004, K=30, speed=0.75):
     tgt = Target.from_grey(grey, SIZE, "test")
     b = Basis(K, SIZE)
-    dyn = SingleIntegrator(max_speed=speed)
+    dyn = SingleIntegrator(pen_speed=speed)
     pb = Problem(basis=b, phik=tgt.phi_k(b), duration=duration, dt=dt,
                  x0=dyn.initial_state(np.array([0.09, 0.1])), target=tgt.density)
     plan = controller.plan(pb, dyn)
