@@ -91,3 +91,18 @@ def test_an_absurd_pen_speed_ends_inside_the_canvas(letter_N):
     (mirror by mirror it never ended)."""
     plan, _, _ = _plan(letter_N, "single_integrator", duration=0.05, pen_speed=1e300)
     assert np.all(plan.pen >= 0) and np.all(plan.pen <= np.array(SIZE))
+
+
+def test_the_plan_does_not_depend_on_how_it_is_chunked(monkeypatch):
+    """Large plans return to Python more often (Ctrl-C within a second); the path must not change."""
+    import ergoframe_plugins.controllers.cfec as cfec_module
+
+    tgt = Target.from_grey(render_text("N", aspect=0.9), (0.18, 0.20), "text:N")
+    dyn = registry.load("dynamics", "double_integrator")(max_acceleration=200.0)
+    basis = Basis(20, (0.18, 0.20))
+    pb = Problem(basis=basis, phik=tgt.phi_k(basis), duration=10.0, dt=0.002,
+                 x0=dyn.initial_state(np.array([0.09, 0.1])), seed=0)
+    ctl = registry.load("controller", "cfec")(pen_speed=0.75)
+    coarse = ctl.plan(pb, dyn).x
+    monkeypatch.setattr(cfec_module, "CHUNK_WORK", 1e4)  # ~25 steps a call instead of ~100
+    assert np.array_equal(ctl.plan(pb, dyn).x, coarse)

@@ -18,6 +18,9 @@ from ergoframe.interfaces import Controller, Plan
 from ergoframe.kernels import CfecLaw, FeedbackTerms, cfec_run
 
 CHUNKS = 50  # progress granularity
+# Multiply-adds per compiled call at most (≈ 0.02–0.05 s): between calls Python sees Ctrl-C and
+# reports progress, so a large plan (K = 200, millions of steps) still stops within a second.
+CHUNK_WORK = 2e7
 
 
 class CFEC(Controller):
@@ -62,7 +65,8 @@ class CFEC(Controller):
         terms = FeedbackTerms(np.ascontiguousarray(problem.phik, dtype=float), basis.lam * inv_h, inv_h,
                               basis.wx, basis.wy)
         law = CfecLaw(order, float(dynamics.u_max), self.params.velocity_gain, self.params.pen_speed, kick)
-        bounds = np.linspace(0, N + 1, CHUNKS + 1).astype(int)
+        chunks = max(CHUNKS, int(np.ceil((N + 1) * basis.K ** 2 / CHUNK_WORK)))
+        bounds = np.linspace(0, N + 1, chunks + 1).astype(int)
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
             bad = cfec_run(law, terms, Lx, Ly, problem.dt, state, acc, i0, i1, (xs, us))
             if bad >= 0:
