@@ -444,7 +444,7 @@ def _when(cond, timeout=60.0) -> bool:
     return False
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_stopped_baxter_stream_keeps_the_commands_sent(tmp_path, sig):
     # Paced like a robot (realtime), so the stream is still running when the signal comes.
     out = tmp_path / "run"

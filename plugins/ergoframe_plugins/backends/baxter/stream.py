@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from ergoframe.errors import ErgoframeError
+from ergoframe.run import STOP_SIGNALS
 
 from .dependencies import require
 from .planning import PHASES
@@ -53,13 +54,15 @@ class StreamStopped(ErgoframeError):
         super().__init__(msg)
         self.reason, self.result = reason, result
         # Shell convention for a process ended by a signal: 128 + its number.
-        sig = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}.get(reason)
+        sig = getattr(signal, reason, None) if reason.startswith("SIG") else None
         self.exit_code = 128 + int(sig) if sig is not None else 1
 
 
 @contextmanager
-def stop_on_signals(stop: StopRequest, signals=(signal.SIGINT, signal.SIGTERM)):
-    """While streaming, SIGINT/SIGTERM request a safe stop instead of killing the process.
+def stop_on_signals(stop: StopRequest, signals=STOP_SIGNALS):
+    """While streaming, every stop signal (SIGINT, SIGTERM, SIGHUP, …) requests a safe stop —
+    brake, lift the pen — instead of ending the process; one the caller ignores (SIGHUP under
+    nohup) stays ignored.
 
     Handlers can only be installed from the main thread; elsewhere the caller's own
     StopRequest is the only way to stop. Previous handlers are restored afterwards.
@@ -73,7 +76,8 @@ def stop_on_signals(stop: StopRequest, signals=(signal.SIGINT, signal.SIGTERM)):
         stop.set(signal.Signals(signum).name)
 
     for s in signals:
-        old[s] = signal.signal(s, handler)
+        if signal.getsignal(s) is not signal.SIG_IGN:
+            old[s] = signal.signal(s, handler)
     try:
         yield stop
     finally:
