@@ -220,7 +220,13 @@ def test_a_pen_speed_of_1e308_is_refused_at_load_not_spun_on(tmp_path, speed):
 def test_sigint_stops_a_long_plan_within_a_second(tmp_path):
     # The fastest pen a profile may state, on a long fine plan. A regression guard: main met it
     # on this, but not on the spinning speeds above (it ignored SIGINT there).
-    p = profile(tmp_path, dynamics__single_integrator={"max_speed": 10.0}, draw__duration=300, draw__dt=0.001)
+    p = profile(tmp_path, dynamics__single_integrator={"pen_speed": 10.0}, draw__duration=300, draw__dt=0.001)
+    # A short run first, so numba's first compile (a fresh machine has no cache) is not what
+    # the signal lands in: this test measures how fast a *plan* stops.
+    code, _, err = cli("draw", "--robot", p, "--text", "N", "-K", "10", "--duration", "1", "--out",
+                       tmp_path / "warm", cwd=tmp_path, timeout=120)
+    assert code == 0, err
+    shutil.rmtree(tmp_path / "warm")
     proc = started("draw", "--robot", p, "--text", "N", "-K", "10", "--out", tmp_path / "run", cwd=tmp_path)
     try:
         time.sleep(3.0)  # imported, profile loaded: planning
