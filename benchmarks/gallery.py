@@ -1,6 +1,6 @@
 """Draw every gallery image with several planners at the same budget and score them.
 
-    python benchmarks/gallery.py --out /tmp/gallery [--robot canvas] [--planners cfec,classic,salient]
+    python benchmarks/gallery.py --out gallery-runs [--robot canvas] [--planners cfec,classic,salient]
         [--images portrait,landscape] [--duration 120]
 
 Writes OUT/<image>/<planner>/ (run directories), OUT/<image>/compare.png (drawings and

@@ -1,7 +1,7 @@
 """What makes a photo recognisable (issue 13): the gallery drawn with the canvas defaults,
 re-inked with the pen lifted over light target, and drawn again from tone-mapped targets.
 
-    python benchmarks/photos.py --out /tmp/photos [--robot canvas] [--images portrait,chelsea]
+    python benchmarks/photos.py --out photos-runs [--robot canvas] [--images portrait,chelsea]
         [--quantiles 0.3,0.5,0.7] [--mappings none,trc,gamma2,gamma0.7,stretch,clahe]
 
 For every gallery image (ergoframe.gallery) and every target mapping it plans one drawing with

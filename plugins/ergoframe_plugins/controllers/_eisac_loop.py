@@ -86,8 +86,9 @@ def refresh(f, S_past, n_past):
 
 
 def nominal(f, X, j, U, k):
-    """The feedback nominal at the state X[j] into U[k] (models with Search.feedback only)."""
-    raise NotImplementedError
+    """The feedback nominal at the state X[j] into U[k] (models with Search.feedback only: the
+    compiled linear models, through the overload below; plan() refuses 'descent' for the rest)."""
+    raise TypeError(f"{type(f).__name__} has no feedback nominal")
 
 
 def advance(e, x, U, k):
