@@ -37,7 +37,7 @@ from . import registry
 from .errors import PluginError, ProfileError, UnknownPluginError, UsageError
 from .interfaces import PROFILE_QUANTITIES, Plugin, PluginRef, describe_validation, nearest, quote, reported_error
 
-__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file",
+__all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "load_yaml", "read_yaml_file", "read_yaml_model",
            "YamlLimitError"]
 
 MAX_COEFFICIENTS = 200
@@ -484,6 +484,18 @@ def file_kind(mode: int) -> str:
     return "not a regular file"
 
 
+def read_yaml_model(path: Path, model: type[BaseModel], what: str = "robot profile") -> Any:
+    """``model`` validated from the YAML mapping in ``path`` (read as :func:`read_yaml_file`
+    reads it); a wrong shape or field is a one-line ProfileError naming the file and field."""
+    data = read_yaml_file(path, what)
+    if not isinstance(data, dict):
+        raise ProfileError(f"{path}: a {what} must be a YAML mapping, got {type(data).__name__}")
+    try:
+        return model(**data)
+    except ValidationError as exc:
+        raise ProfileError(f"{path}: {describe_validation(exc, '', model)}") from None
+
+
 def read_yaml_file(path: Path, what: str = "robot profile") -> Any:
     """The YAML document in ``path``, read within MAX_PROFILE_BYTES and MAX_YAML_VALUES (checked
     before it is parsed, resp. expanded). Any problem is a one-line ProfileError naming the file
@@ -530,13 +542,7 @@ def load_profile(robot: str | Path) -> Profile:
                 " A path to a .yaml profile works too."
             )
         path = table[text][0]
-    data = read_yaml_file(path)
-    if not isinstance(data, dict):
-        raise ProfileError(f"{path}: a robot profile must be a YAML mapping, got {type(data).__name__}")
-    try:
-        prof = Profile(**data)
-    except ValidationError as exc:
-        raise ProfileError(f"{path}: {describe_validation(exc, '', Profile)}") from None
+    prof = read_yaml_model(path, Profile)
     prof.source = str(path)
     bad = _out_of_range(prof.model_dump(include={"canvas", "pen", "draw"}))
     if bad is not None:

@@ -18,14 +18,13 @@ from typing import Annotated, Callable, Literal, Optional, Union
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from . import render
 from .basis import Basis
 from .draw import draw
-from .errors import OutputError, ProfileError, UsageError, param
-from .interfaces import describe_validation
-from .profile import read_yaml_file
+from .errors import OutputError, UsageError, param
+from .profile import read_yaml_model
 from .run import Run
 from .target import Target, render_text
 
@@ -139,13 +138,7 @@ def load_grid(path: str | Path | None = None) -> Grid:
     path = Path(path)
     if not path.exists():
         raise UsageError(f"{param('grid')} {path}: no such grid file")
-    data = read_yaml_file(path, "grid")  # bounded like a profile
-    if not isinstance(data, dict):
-        raise ProfileError(f"{path}: a grid must be a YAML mapping, got {type(data).__name__}")
-    try:
-        grid = Grid(**data)
-    except ValidationError as exc:
-        raise ProfileError(f"{path}: {describe_validation(exc, '')}") from None
+    grid = read_yaml_model(path, Grid, "grid")  # bounded like a profile
     grid.source = str(path)
     return grid
 
