@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from ergoframe.draw import draw
-from ergoframe.rundir import read_csv
+from ergoframe.run import read_csv
 from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.planning import PHASES
 

@@ -24,7 +24,7 @@ import numpy as np
 from ergoframe.basis import Basis
 from ergoframe.interfaces import Job, Problem
 from ergoframe.profile import build, load_profile
-from ergoframe.rundir import RunDir
+from ergoframe.run import RunDir
 from ergoframe.target import Target, load_sample
 
 

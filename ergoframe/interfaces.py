@@ -424,7 +424,7 @@ class Backend(Plugin):
 
     @abstractmethod
     def execute(self, plan: Plan, job: Job, run_dir: Any) -> Execution:
-        """Carry out ``plan``; extra files go to ``run_dir`` (an ergoframe.rundir.RunDir)."""
+        """Carry out ``plan``; extra files go to ``run_dir`` (an ergoframe.run.RunDir)."""
         ...
 
     def estimate_seconds(self, strokes: list[np.ndarray], size: tuple[float, float]) -> float | None:

@@ -15,7 +15,7 @@ import yaml
 from ergoframe.basis import Basis
 from ergoframe.draw import draw
 from ergoframe.errors import PlanningError, PluginError, ProfileError, UsageError
-from ergoframe.rundir import read_csv
+from ergoframe.run import read_csv
 from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
 from ergoframe_plugins.backends.baxter.kinematics import urdf_path
 from ergoframe_plugins.backends.baxter_sim import BaxterSimBackend, SimWarning

@@ -18,7 +18,7 @@ from ergoframe.draw import draw
 from ergoframe.errors import ErgoframeError, ProfileError
 from ergoframe.interfaces import Job, Plan, Problem
 from ergoframe.profile import load_profile
-from ergoframe.rundir import RunDir, read_csv
+from ergoframe.run import RunDir, read_csv
 from ergoframe.basis import Basis
 from ergoframe.target import Target
 from ergoframe_plugins.backends.gcode import GcodeBackend, machine_transform
