@@ -16,8 +16,8 @@ import yaml
 
 from ergoframe.draw import draw
 from ergoframe.run import read_csv
-from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.baxter.planning import PHASES
+from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.arm.planning import PHASES
 
 
 def drawing(n: int):

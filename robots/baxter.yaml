@@ -4,14 +4,18 @@
 name: baxter
 description: Rethink Baxter, right arm, whiteboard marker on a vertical board (Pinocchio IK + Ruckig stream).
 backend:
-  name: baxter
+  name: arm
   params:
-    arm: right
+    # -- the robot: example-robot-data's Baxter, its right arm's seven joints -----------
+    urdf: baxter
+    base_frame: base
+    tip_frame: right_gripper
+    joints: [right_s0, right_s1, right_e0, right_e1, right_w0, right_w1, right_w2]
+    pen_mount: {offset: [0.0, 0.0, 0.12], axis: [0.0, 0.0, 1.0]}  # tip 12 cm past right_gripper along its z
     board:                      # base frame, metres
       center: [0.82, -0.70, 0.25]
       normal: [-1.0, 0.0, 0.0]  # out of the board, toward the robot
       up: [0.0, 0.0, 1.0]
-    pen_length: 0.12            # marker tip past right_gripper along its z, m
     pen_lift: 0.03              # pen-up height, m
     approach_speed: 0.05        # touch-down and lift speed, m/s
     # position_limits / max_velocity: the URDF's unless narrowed here (7 values, s0 … w2).

@@ -15,15 +15,19 @@
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
-  name: baxter_sim
+  name: arm_sim
   params:
     # -- the same arm, board centre and limits as robots/baxter.yaml ---------------------
-    arm: right
+    # -- the robot: example-robot-data's Baxter, its right arm's seven joints -----------
+    urdf: baxter
+    base_frame: base
+    tip_frame: right_gripper
+    joints: [right_s0, right_s1, right_e0, right_e1, right_w0, right_w1, right_w2]
+    pen_mount: {offset: [0.0, 0.0, 0.12], axis: [0.0, 0.0, 1.0]}  # tip 12 cm past right_gripper along its z
     board:                      # base frame, metres
       center: [0.82, -0.70, 0.25]
       normal: [-1.0, 0.0, 0.0]  # out of the board, toward the robot
       up: [0.0, 0.0, 1.0]
-    pen_length: 0.12            # pen tip past right_gripper along its z, m
     pen_lift: 0.03
     approach_speed: 0.05
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²

@@ -8,11 +8,12 @@ import pytest
 
 from ergoframe.errors import ErgoframeError, PlanningError, ProfileError, UnknownPluginError
 from ergoframe.profile import load_profile
-from ergoframe_plugins.backends.baxter import BaxterBackend, BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.baxter.kinematics import ArmModel, urdf_limits
-from ergoframe_plugins.backends.baxter.planning import pen_lift_segment
-from ergoframe_plugins.backends.baxter.stream import Streamer
-from ergoframe_plugins.backends.baxter.timing import TimeLaw
+from ergoframe_plugins.backends.arm import BaxterBackend, BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.arm.kinematics import urdf_limits
+from ergoframe_plugins.backends.arm.params import baxter_arm, baxter_chain
+from ergoframe_plugins.backends.arm.planning import pen_lift_segment
+from ergoframe_plugins.backends.arm.stream import Streamer
+from ergoframe_plugins.backends.arm.timing import TimeLaw
 
 SIZE = (0.4, 0.3)
 
@@ -23,14 +24,14 @@ def pipe():
 
 
 def test_urdf_limits_are_the_design_facts():
-    lim = urdf_limits("right")
+    lim = urdf_limits(baxter_chain("right"))
     np.testing.assert_allclose(lim["lower"][[0, 1, 3, 5]], [-1.70168, -2.147, -0.05, -1.570796], atol=1e-5)
     np.testing.assert_allclose(lim["upper"][[1, 3, 5]], [1.047, 2.618, 2.094], atol=1e-5)
     np.testing.assert_allclose(lim["velocity"], [1.5] * 4 + [4.0] * 3)
 
 
 def test_pen_tip_is_pen_length_past_the_gripper():
-    a, b = ArmModel("right", 0.0), ArmModel("right", 0.15)
+    a, b = baxter_arm("right", 0.0), baxter_arm("right", 0.15)
     q = np.array([0.3, -0.5, 0.2, 1.2, -0.4, 0.9, 0.1])
     pa, za = a.fk(q)
     pb, zb = b.fk(q)
@@ -56,7 +57,7 @@ def test_ik_reaches_a_grid_over_the_board_with_the_pen_normal(pipe):
 
 
 def test_left_arm_mirrors_the_right():
-    right, left = ArmModel("right", 0.1), ArmModel("left", 0.1)
+    right, left = baxter_arm("right", 0.1), baxter_arm("left", 0.1)
     q = np.array([0.2, -0.4, 0.1, 1.0, 0.3, 0.8, -0.2])
     pr, _ = right.fk(q)
     pl, _ = left.fk(q * np.array([-1, 1, -1, 1, -1, 1, -1]))
@@ -112,7 +113,7 @@ def test_the_speed_of_lifts_and_approaches_is_approach_speed():
 def test_the_shipped_profile_builds():
     prof = load_profile("baxter")
     be = BaxterBackend(_where="backend.params", **prof.backend.params)
-    assert be.params.arm == "right" and prof.size == (0.4, 0.3)
+    assert be.params.joints[0] == "right_s0" and prof.size == (0.4, 0.3)
     assert 0.002 <= prof.pen.width <= 0.003
 
 
@@ -166,7 +167,7 @@ def test_a_warm_solve_that_stalls_is_finished_without_flipping(pipe):
 @pytest.mark.parametrize("module, call, match", [
     ("ruckig", lambda: Streamer(BaxterPipeline(BaxterParams()).limits, 0.01, 0.02), r"needs Ruckig \(pip install ruckig\)"),
     ("toppra", lambda: TimeLaw(np.zeros((3, 7)), 0.1, None), r"needs toppra \(pip install toppra\)"),
-    ("pinocchio", lambda: ArmModel("right"), r"needs Pinocchio \(pip install pin\)"),
+    ("pinocchio", lambda: baxter_arm("right"), r"needs Pinocchio \(pip install pin\)"),
 ])
 def test_a_missing_dependency_says_what_to_install(monkeypatch, module, call, match):
     monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails

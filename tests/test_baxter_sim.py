@@ -16,13 +16,15 @@ from ergoframe.basis import Basis
 from ergoframe.draw import draw
 from ergoframe.errors import PlanningError, PluginError, ProfileError, UsageError
 from ergoframe.run import read_csv
-from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.baxter.kinematics import urdf_path
-from ergoframe_plugins.backends.baxter_sim import BaxterSimBackend, SimWarning
-from ergoframe_plugins.backends.baxter_sim import backend as sim_backend
-from ergoframe_plugins.backends.baxter_sim.ink import InkGrid, ink_likeness
-from ergoframe_plugins.backends.baxter_sim.urdf import prepared_urdf
-from ergoframe_plugins.backends.baxter_sim.world import SimWorld
+from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
+import dataclasses
+
+from ergoframe_plugins.backends.arm.params import baxter_chain
+from ergoframe_plugins.backends.arm_sim import BaxterSimBackend, SimWarning
+from ergoframe_plugins.backends.arm_sim import backend as sim_backend
+from ergoframe_plugins.backends.arm_sim.ink import InkGrid, ink_likeness
+from ergoframe_plugins.backends.arm_sim.urdf import prepared_urdf
+from ergoframe_plugins.backends.arm_sim.world import SimWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "robots" / "baxter_sim.yaml"
@@ -132,7 +134,7 @@ def test_the_joint_log_has_commanded_and_simulated_joints(run):
 
 
 def test_the_classic_planner_is_drawn_by_the_simulated_arm_with_its_pen_lifts(tmp_path):
-    from ergoframe_plugins.backends.baxter.planning import PHASES
+    from ergoframe_plugins.backends.arm.planning import PHASES
 
     res = draw(profile_with(tmp_path), text="L", controller="classic", duration=6.0, coefficients=20,
                out=tmp_path / "run")
@@ -238,7 +240,7 @@ def test_pybullet_and_pinocchio_agree_and_the_pen_reaches_past_the_fingers(tmp_p
     c = p.connect(p.DIRECT)
     try:
         path = tmp_path / "baxter_pen.urdf"
-        path.write_text(prepared_urdf("right", be.params.pen_length, 0.00075))
+        path.write_text(prepared_urdf(be.params.chain(), be.params.pen_mount.offset, be.params.pen_mount.axis, 0.00075))
         robot = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
         joints = {p.getJointInfo(robot, j, physicsClientId=c)[1].decode(): j for j in range(p.getNumJoints(robot, physicsClientId=c))}
         links = {p.getJointInfo(robot, j, physicsClientId=c)[12].decode(): j for j in joints.values()}
@@ -277,19 +279,20 @@ def test_a_board_through_the_body_is_refused_before_the_simulation():
     """The torso, head and other arm are one static base body; PyBullet reports no contacts
     between static bodies, so the world refuses a board that cuts into it when it is built."""
     pipe = BaxterPipeline(BaxterParams(board={"center": [0.05, 0.0, 0.3], "normal": [-1, 0, 0], "up": [0, 0, 1]}))
-    with pytest.raises(PlanningError, match=r"board cuts into Baxter's body"):
+    with pytest.raises(PlanningError, match=r"board cuts into the robot's fixed base \(for Baxter: torso"):
         with SimWorld(BaxterSimBackend().world_config(0.0015), pipe.board(SIZE)):
             pass
 
 
 def test_a_missing_urdf_or_mesh_names_the_path_and_the_package(tmp_path):
-    urdf, share = urdf_path()
-    with pytest.raises(PluginError, match=r"no Baxter URDF at .*nothing\.urdf: install example-robot-data"):
-        prepared_urdf("right", 0.12, 0.001, tmp_path / "nothing.urdf", share)
+    ch = baxter_chain("right")
+    mount = ((0.0, 0.0, 0.12), (0.0, 0.0, 1.0))
+    with pytest.raises(PluginError, match=r"no URDF at .*nothing\.urdf: install example-robot-data"):
+        prepared_urdf(dataclasses.replace(ch, urdf=tmp_path / "nothing.urdf"), *mount, 0.001)
     copy = tmp_path / "baxter.urdf"
-    shutil.copy(urdf, copy)
+    shutil.copy(ch.urdf, copy)
     with pytest.raises(PluginError, match=r"names the mesh .*\.DAE, which does not exist: reinstall example-robot-data"):
-        prepared_urdf("right", 0.12, 0.001, copy, tmp_path)
+        prepared_urdf(dataclasses.replace(ch, urdf=copy, share=tmp_path), *mount, 0.001)
 
 
 def test_ink_is_deposited_only_where_the_tip_touches():

@@ -16,9 +16,9 @@ import yaml
 
 from ergoframe.draw import draw
 from ergoframe.run import read_csv
-from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.baxter.planning import PHASES
-from ergoframe_plugins.backends.baxter.stream import StopRequest
+from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.arm.planning import PHASES
+from ergoframe_plugins.backends.arm.stream import StopRequest
 from ergoframe_plugins.transports.udp import UdpTransport
 
 SIZE = (0.4, 0.3)

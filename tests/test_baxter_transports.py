@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from ergoframe import registry
-from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
 from ergoframe import errors, interfaces
 from ergoframe_plugins import transports
 from ergoframe_plugins.transports import RosUnavailableError, Transport, TransportError

@@ -257,7 +257,7 @@ def test_render_and_params():
 # -- backend flags -----------------------------------------------------------------------------
 def test_a_backend_declares_its_flags(run_cli, monkeypatch):
     import ergoframe.draw
-    from ergoframe_plugins.backends.baxter_sim import BaxterSimBackend
+    from ergoframe_plugins.backends.arm_sim import BaxterSimBackend
 
     assert set(BaxterSimBackend.cli_params) <= set(BaxterSimBackend.Params.model_fields)
     code, out, _ = run_cli("draw", "--robot", "baxter_sim", "--help")

@@ -1,7 +1,9 @@
-"""Baxter backend: Pinocchio IK, reachability, time scaling, Ruckig streaming, safe stop."""
-from .backend import BaxterBackend
-from .params import BaxterParams
-from .pipeline import BaxterPipeline
+"""The arm backend: any serial arm from its URDF; Pinocchio IK, reachability, time scaling,
+Ruckig streaming, safe stop (docs/arms.md)."""
+from .backend import ArmBackend, BaxterBackend
+from .params import ArmParams, BaxterParams
+from .pipeline import ArmPipeline, BaxterPipeline
 from .stream import StreamStopped
 
-__all__ = ["BaxterBackend", "BaxterParams", "BaxterPipeline", "StreamStopped"]
+__all__ = ["ArmBackend", "ArmParams", "ArmPipeline", "BaxterBackend", "BaxterParams", "BaxterPipeline",
+           "StreamStopped"]

@@ -1,4 +1,5 @@
-"""The ``baxter`` backend: a planned canvas path → a solved, timed, jerk-limited joint stream.
+"""The ``arm`` backend: a planned canvas path → a solved, timed, jerk-limited joint stream for
+any serial arm of 5 to 7 moving joints described by its profile (docs/arms.md).
 
 The pipeline (pipeline.py) solves, streams and evaluates; this backend puts each command on
 the wire through its transport and writes what the run leaves: joints.csv and the summary.
@@ -10,21 +11,22 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ergoframe import registry
+from ergoframe.errors import deprecated
 from ergoframe.interfaces import Backend, Execution
 
-from .params import BaxterParams
-from .pipeline import BaxterPipeline, motion_summary
+from .params import ArmParams, BaxterParams
+from .pipeline import ArmPipeline, motion_summary
 from .planning import PHASES, Motion
 from .stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
 
-__all__ = ["BaxterBackend"]
+__all__ = ["ArmBackend", "BaxterBackend"]
 
 
-class BaxterBackend(Backend):
-    """Baxter drawing on a vertical board: see docs/baxter.md."""
+class ArmBackend(Backend):
+    """A serial arm drawing on a board, every robot fact from the profile: see docs/arms.md."""
 
-    name = "baxter"
-    Params = BaxterParams
+    name = "arm"
+    Params = ArmParams
     renamed_params: ClassVar[dict[str, str]] = {"pen_speed": "approach_speed"}  # old → new
 
     def __init__(self, _where: str = "", **params: Any):
@@ -33,8 +35,8 @@ class BaxterBackend(Backend):
         cls = registry.load("transport", tp.name)
         self.transport = cls(_where=f"{_where}.transport.params" if _where else "transport.params", **tp.params)
 
-    def pipeline(self) -> BaxterPipeline:
-        return BaxterPipeline(self.params)
+    def pipeline(self) -> ArmPipeline:
+        return ArmPipeline(self.params)
 
     def execute(self, plan, job, run_dir):
         pipe = self.pipeline()
@@ -48,7 +50,7 @@ class BaxterBackend(Backend):
                          pen_down=None if ev["pen"].all() else ev["pen"],
                          summary=self._summary(motion, ev, res), seconds=float(res.t[-1]))
 
-    def _stream(self, pipe: BaxterPipeline, motion: Motion, run_dir) -> StreamResult:
+    def _stream(self, pipe: ArmPipeline, motion: Motion, run_dir) -> StreamResult:
         """Every command through the transport; StreamStopped (no run written) after a safe stop."""
         tr = self.transport
         names = pipe.joint_names
@@ -79,7 +81,8 @@ class BaxterBackend(Backend):
 
     def _summary(self, motion: Motion, ev: dict[str, Any], res: StreamResult) -> dict[str, Any]:
         return {
-            "arm": self.params.arm,
+            "arm": self.params.robot_label,
+            "joints": list(self.params.joints),
             "control_rate": self.params.control_rate,
             "tracking_rms_mm": ev["tracking_rms_mm"],
             "tracking_max_mm": ev["tracking_max_mm"],
@@ -94,8 +97,21 @@ class BaxterBackend(Backend):
         }
 
 
+class BaxterBackend(ArmBackend):
+    """The ``baxter`` backend of earlier releases: the arm backend with Baxter's facts filled in
+    from ``arm`` and ``pen_length``. Deprecated: use ``backend: {name: arm}`` (robots/baxter.yaml)."""
+
+    name = "baxter"
+    Params = BaxterParams
+
+    def __init__(self, _where: str = "", **params: Any):
+        deprecated("backend 'baxter' is deprecated: use backend 'arm' with the Baxter facts of robots/baxter.yaml "
+                   "(the old name is accepted until the next release)")
+        super().__init__(_where, **params)
+
+
 def _write_joints(run_dir, names: list[str], res: StreamResult) -> None:
-    """joints.csv: t, the seven positions, velocities, accelerations, the phase index."""
+    """joints.csv: t, the joint positions, velocities, accelerations, the phase index."""
     cols = {"t": res.t}
     for j, n in enumerate(names):
         cols[n] = res.q[:, j]

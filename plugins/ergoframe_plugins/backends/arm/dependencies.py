@@ -1,4 +1,4 @@
-"""The optional dependencies of the baxter backends, imported when first needed.
+"""The optional dependencies of the arm backends, imported when first needed.
 
 A missing one is then an error saying what to install (at plugin load it lists the plugin as
 broken with that reason) instead of an ImportError from deep inside the planning.
@@ -14,7 +14,7 @@ __all__ = ["require"]
 
 
 def require(module: str, name: str, pip: str, error: type[ErgoframeError], *,
-            needed_by: str = "the baxter backend", submodules: tuple[str, ...] = ()) -> ModuleType:
+            needed_by: str = "the arm backend", submodules: tuple[str, ...] = ()) -> ModuleType:
     """``import module`` (and ``module.<sub>`` for each of ``submodules``); if that fails,
     ``error("<needed_by> needs <name> (pip install <pip>): <reason>")``."""
     try:

@@ -1,7 +1,8 @@
-"""Baxter arm kinematics with Pinocchio: the chosen arm's seven joints and a pen-tip frame.
+"""Arm kinematics with Pinocchio: a URDF's chain of 5 to 7 moving joints and a pen-tip frame.
 
-The model is example-robot-data's ``baxter.urdf`` (loaded by path; v6 ships no Python loader)
-reduced to one arm. IK: damped least squares on a 5-D task (pen tip on the point, pen axis
+The model is the profile's URDF (an example-robot-data robot by name, loaded by path: v6 ships
+no Python loader; or any URDF file) reduced to the moving joints, every other joint held at
+its neutral position. IK: damped least squares on a 5-D task (pen tip on the point, pen axis
 along a given direction, roll about the pen left free) with a null-space pull toward a
 mid-range posture, warm-started along the path (docs/design.md, Baxter: the 5-D pen task).
 """
@@ -18,14 +19,14 @@ import numpy as np
 import numba
 
 from ergoframe.errors import PlanningError, PluginError
+from ergoframe.interfaces import nearest
 from ergoframe.linalg import spd_solve
 
 from .dependencies import require
 
-__all__ = ["JOINTS", "ArmModel", "urdf_path", "urdf_limits", "IKFailure"]
+__all__ = ["ArmModel", "Chain", "ChainError", "chain", "resolve_urdf", "urdf_limits", "pen_tip_placement",
+           "base_placement", "IKFailure"]
 
-JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
-_URDF = "example-robot-data/robots/baxter_description/urdf/baxter.urdf"
 
 # IK settings: tolerances far below the pen width, iterations enough for a cold start.
 POS_TOL = 1e-5  # m
@@ -112,49 +113,181 @@ def _dls_step(Jf, pos, R, target, axis, B, q, mid, wn, lower, upper, damping, nu
 
 def _pin():
     # PluginError: at plugin load the plugin is listed as broken, with this reason.
-    return require("pinocchio", "Pinocchio", "pin", PluginError)
+    return require("pinocchio", "Pinocchio", "pin", PluginError, needed_by="the arm backend")
 
 
-def urdf_path() -> tuple[Path, Path]:
-    """(baxter.urdf, the share directory package:// URIs resolve against)."""
+def _hint(name: str, valid: list[str]) -> str:
+    h = nearest(name, valid)
+    return f" ({h.strip()})" if h else ""
+
+
+class ChainError(ValueError):
+    """A profile's robot description does not fit its URDF (raised inside the profile's
+    validation, so the message is reported against the field)."""
+
+
+def erd_share() -> Path:
+    """example-robot-data's share directory (package:// URIs resolve against it)."""
     try:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError:
-        raise PluginError("the baxter backend needs example-robot-data (pip install example-robot-data)") from None
-    share = Path(dist.locate_file("cmeel.prefix/share"))
-    urdf = share / _URDF
-    if not urdf.is_file():
-        raise PluginError(f"example-robot-data {dist.version} has no Baxter URDF at {urdf}")
-    return urdf, share
+        raise PluginError("the arm backend needs example-robot-data (pip install example-robot-data)") from None
+    return Path(dist.locate_file("cmeel.prefix/share"))
+
+
+def erd_names() -> list[str]:
+    """The robot names example-robot-data ships (the stem of each URDF)."""
+    robots = erd_share() / "example-robot-data" / "robots"
+    return sorted({p.stem for p in robots.glob("*/*/*.urdf")})
 
 
 @lru_cache(maxsize=None)
-def _full_model():
+def resolve_urdf(spec: str) -> tuple[Path, Path]:
+    """(URDF file, directory package:// URIs resolve against) for ``spec``: an
+    example-robot-data robot name (``panda``, ``ur5_robot``, ``xarm7``, ``so100``, ``baxter``:
+    the URDF file's stem) or a path to a URDF file."""
+    share = erd_share()
+    p = Path(spec).expanduser()
+    if spec.endswith(".urdf") or "/" in spec:
+        if not p.is_file():
+            raise ChainError(f"no URDF file at {spec}")
+        return p.resolve(), share
+    robots = share / "example-robot-data" / "robots"
+    hits = sorted(robots.glob(f"*/*/{spec}.urdf"))
+    if not hits:
+        raise ChainError(f"example-robot-data has no robot '{spec}'{_hint(spec, erd_names())}; "
+                         "give its name (the URDF's file stem) or a path to a .urdf file")
+    return hits[0], share
+
+
+@lru_cache(maxsize=None)
+def _full_model(urdf: str):
     pin = _pin()
-    urdf, _ = urdf_path()
     # Kinematics only: no meshes are needed, so package_dirs stays unused here.
-    return pin.buildModelFromUrdf(str(urdf))
+    try:
+        return pin.buildModelFromUrdf(urdf)
+    except Exception as exc:  # Pinocchio's parser raises plain ValueError/RuntimeError
+        raise ChainError(f"Pinocchio cannot read {urdf}: {str(exc).strip().splitlines()[0]}") from None
 
 
-def pen_tip_placement(side: str, pen_length: float) -> np.ndarray:
-    """The pen tip's pose (4 × 4, tip z = pen axis) in the ``<side>_wrist`` link frame, the
-    frame of joint ``<side>_w2``: ``pen_length`` past ``<side>_gripper`` along its z."""
+@dataclass(frozen=True)
+class Chain:
+    """A serial arm in a URDF: the moving joints from the base frame to the tip frame (the
+    flange the pen is mounted on); every other joint is held at its neutral position."""
+
+    urdf: Path
+    share: Path
+    base_frame: str
+    tip_frame: str
+    joints: tuple[str, ...]
+
+    @property
+    def model(self):
+        return _full_model(str(self.urdf))
+
+
+def check_frame(urdf: str, frame: str, what: str) -> None:
+    """ChainError unless the URDF has a link called ``frame``."""
     pin = _pin()
-    m = _full_model()
-    g = m.frames[m.getFrameId(f"{side}_gripper")]
-    if m.names[g.parentJoint] != f"{side}_w2":
-        raise PluginError(f"the Baxter URDF's {side}_gripper does not hang off {side}_w2")
-    return (g.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, pen_length]))).homogeneous.copy()
+    m = _full_model(str(resolve_urdf(urdf)[0]))
+    links = [f.name for f in m.frames if f.type == pin.FrameType.BODY]
+    if frame not in links:
+        raise ChainError(f"the URDF has no link '{frame}' for the {what}{_hint(frame, links)}")
 
 
-def urdf_limits(side: str) -> dict[str, np.ndarray]:
-    """The URDF's position and velocity limits of one arm's seven joints, in JOINTS order."""
-    m = _full_model()
-    ids = [m.getJointId(f"{side}_{j}") for j in JOINTS]
+@lru_cache(maxsize=None)
+def chain(urdf: str, base_frame: str | None, tip_frame: str, joints: tuple[str, ...]) -> Chain:
+    """The checked chain: every joint exists, is a 1-DoF revolute or prismatic joint, lies on
+    the path from the base frame to the tip frame, in order from base to tip."""
+    pin = _pin()
+    path, share = resolve_urdf(urdf)
+    m = _full_model(str(path))
+    base = base_frame or m.frames[1].name  # the root link
+    check_frame(urdf, base, "base_frame")
+    check_frame(urdf, tip_frame, "tip_frame")
+    tip_joint = m.frames[m.getFrameId(tip_frame, pin.FrameType.BODY)].parentJoint
+    base_joint = m.frames[m.getFrameId(base, pin.FrameType.BODY)].parentJoint
+    on_path = list(m.supports[tip_joint])[1:]  # universe excluded, base to tip
+    names = list(m.names)
+    if len(set(joints)) != len(joints):
+        raise ChainError(f"joints lists a joint twice: {list(joints)}")
+    for j in joints:
+        if j not in names:
+            raise ChainError(f"the URDF has no joint '{j}'{_hint(j, names[1:])}")
+        jm = m.joints[m.getJointId(j)]
+        if jm.nq != 1 or jm.nv != 1:
+            raise ChainError(f"joint '{j}' is a {jm.shortname()} (nq = {jm.nq}); only 1-DoF revolute or "
+                             "prismatic joints with limits can be moving joints")
+    chain_names = [names[i] for i in on_path if names[i] in joints or m.joints[i].nq]
+    off = [j for j in joints if m.getJointId(j) not in on_path]
+    if off:
+        raise ChainError(f"joint{'s' if len(off) > 1 else ''} {', '.join(off)} "
+                         f"{'are' if len(off) > 1 else 'is'} not on the chain from {base} to {tip_frame} "
+                         f"(its joints: {', '.join(chain_names)})")
+    if base_joint and base_joint in on_path:
+        moving_below = [j for j in joints if m.getJointId(j) <= base_joint and m.getJointId(j) in m.supports[base_joint]]
+        if moving_below:
+            raise ChainError(f"base_frame {base} is moved by {', '.join(moving_below)}: the base must come "
+                             "before every moving joint")
+    order = sorted(joints, key=lambda j: on_path.index(m.getJointId(j)))
+    if list(joints) != order:
+        raise ChainError(f"joints must be listed from the base to the tip: {', '.join(order)}")
+    if not 5 <= len(joints) <= 7:
+        raise ChainError(f"the pen task needs 5 to 7 moving joints, got {len(joints)} ({', '.join(joints)})")
+    return Chain(path, share, base, tip_frame, tuple(joints))
+
+
+def urdf_limits(ch: Chain) -> dict[str, np.ndarray]:
+    """The URDF's position and velocity limits of the moving joints, in the chain's order."""
+    m = ch.model
+    ids = [m.getJointId(j) for j in ch.joints]
     lo = np.array([m.lowerPositionLimit[m.joints[i].idx_q] for i in ids])
     hi = np.array([m.upperPositionLimit[m.joints[i].idx_q] for i in ids])
     vel = np.array([m.velocityLimit[m.joints[i].idx_v] for i in ids])
     return {"lower": lo, "upper": hi, "velocity": vel}
+
+
+def _reduced(ch: Chain):
+    """The model with every joint but the moving ones locked at its neutral position."""
+    pin = _pin()
+    full = ch.model
+    lock = [full.getJointId(n) for n in full.names[1:] if n not in ch.joints]
+    return pin.buildReducedModel(full, lock, pin.neutral(full))
+
+
+def pen_rotation(axis) -> np.ndarray:
+    """The smallest rotation taking z onto ``axis`` (identity for z itself): the pen frame
+    in the flange frame, its z the pen axis."""
+    z = np.asarray(axis, float) / np.linalg.norm(axis)
+    c = float(z[2])
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.array([-z[1], z[0], 0.0])  # e_z × z
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1 + c)
+
+
+def pen_tip_placement(ch: Chain, offset, axis) -> np.ndarray:
+    """The pen tip's pose (4 × 4, its z the pen axis) in the frame of the last moving joint
+    (the child link of that joint): the tip frame's placement times the pen mount."""
+    pin = _pin()
+    m = _reduced(ch)
+    f = m.frames[m.getFrameId(ch.tip_frame, pin.FrameType.BODY)]
+    if m.names[f.parentJoint] != ch.joints[-1]:
+        raise PluginError(f"{ch.tip_frame} does not hang off {ch.joints[-1]}")
+    mount = pin.SE3(pen_rotation(axis), np.asarray(offset, float))
+    return (f.placement * mount).homogeneous.copy()
+
+
+def base_placement(ch: Chain) -> np.ndarray:
+    """The base frame in the URDF's root frame (4 × 4), the other joints at neutral."""
+    pin = _pin()
+    m = _reduced(ch)
+    d = m.createData()
+    pin.framesForwardKinematics(m, d, pin.neutral(m))
+    return d.oMf[m.getFrameId(ch.base_frame, pin.FrameType.BODY)].homogeneous.copy()
 
 
 class IKFailure(PlanningError):
@@ -178,27 +311,26 @@ class Solve:
 
 
 class ArmModel:
-    """One Baxter arm: seven joints, a pen ``pen_length`` past ``<side>_gripper`` along its z.
+    """A serial arm (``chain``) with a pen mounted on its tip frame: ``offset`` from the
+    flange, along ``axis`` (both in the flange frame). Positions are in the URDF's root frame.
 
     ``lower``/``upper`` may be narrower than the URDF's; the IK keeps inside them.
     """
 
-    def __init__(self, side: str = "right", pen_length: float = 0.1,
+    def __init__(self, ch: Chain, offset=(0.0, 0.0, 0.1), axis=(0.0, 0.0, 1.0),
                  lower: np.ndarray | None = None, upper: np.ndarray | None = None):
         pin = _pin()
         self.pin = pin
-        self.side = side
-        full = _full_model()
-        arm = [f"{side}_{j}" for j in JOINTS]
-        lock = [full.getJointId(n) for n in full.names[1:] if n not in arm]
-        model = pin.buildReducedModel(full, lock, pin.neutral(full))
-        grip = model.getFrameId(f"{side}_gripper")
-        g = model.frames[grip]
-        place = pin.SE3(pen_tip_placement(side, pen_length))  # in the frame of joint <side>_w2
-        self.tip = model.addFrame(pin.Frame("pen_tip", g.parentJoint, grip, place, pin.FrameType.OP_FRAME))
+        self.chain = ch
+        model = _reduced(ch)
+        fid = model.getFrameId(ch.tip_frame, pin.FrameType.BODY)
+        f = model.frames[fid]
+        place = pin.SE3(pen_tip_placement(ch, offset, axis))  # in the frame of the last moving joint
+        self.tip = model.addFrame(pin.Frame("pen_tip", f.parentJoint, fid, place, pin.FrameType.OP_FRAME))
         self.model, self.data = model, model.createData()
-        self.joint_names = tuple(arm)
-        lim = urdf_limits(side)
+        self.joint_names = tuple(ch.joints)
+        self.n = len(ch.joints)
+        lim = urdf_limits(ch)
         self.lower = lim["lower"].copy() if lower is None else np.asarray(lower, float)
         self.upper = lim["upper"].copy() if upper is None else np.asarray(upper, float)
         self.mid = 0.5 * (self.lower + self.upper)
@@ -257,7 +389,7 @@ class ArmModel:
         a long drawing drifts along the arm's self-motion, and settling would pull it back
         to mid-range in one go, a posture jump between the first two samples.
         """
-        Q = np.empty((len(targets), 7))
+        Q = np.empty((len(targets), self.n))
         q = np.asarray(q0, float)
         for i, p in enumerate(targets):
             if i == 0 and not continue_from:

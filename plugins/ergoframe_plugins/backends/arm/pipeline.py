@@ -1,6 +1,6 @@
 """Everything up to the wire, knowing no transport, so a simulator backend reuses it unchanged.
 
-:class:`BaxterPipeline`: ``solve`` (IK, reachability, timing of the full motion), ``stream``
+:class:`ArmPipeline`: ``solve`` (IK, reachability, timing of the full motion), ``stream``
 (Ruckig at the control rate, safe stop) and ``evaluate`` (forward kinematics of what was
 streamed against the plan); :func:`motion_summary`, what every run driven by it reports.
 """
@@ -13,27 +13,60 @@ import numpy as np
 from ergoframe.errors import PlanningError
 
 from .board import Board
-from .kinematics import ArmModel
-from .params import BaxterParams
+from .kinematics import ArmModel, base_placement
+from .params import ArmParams
 from .planning import Motion, pen_lift_segment, plan_motion, smooth_runs
 from .stream import StopRequest, Streamer, StreamResult
 from .timing import Limits
 
-__all__ = ["BaxterPipeline", "motion_summary", "drawing_span"]
+__all__ = ["ArmPipeline", "BaxterPipeline", "motion_summary", "drawing_span"]
 
 PATH_SEARCH_SECONDS = 0.1  # tracking error: the tip is matched to the plan within ± this of its time
 MIN_PATH_SEARCH = 5  # … and at least this many plan samples either side
 
 
-class BaxterPipeline:
-    """Plan → joint motion → stream → evaluation, independent of where the commands go."""
+class ArmPipeline:
+    """Plan → joint motion → stream → evaluation, independent of where the commands go.
 
-    def __init__(self, params: BaxterParams):
+    Everything here is in the URDF's root frame; the profile's board (and a simulation's
+    camera) are given in ``base_frame`` and mapped by :meth:`to_root`.
+    """
+
+    def __init__(self, params: ArmParams):
         self.p = params
         lo, hi, vel, acc, jerk = params.limits_arrays()
         self.limits = Limits(lo, hi, vel, acc, jerk)
-        self.arm = ArmModel(params.arm, params.pen_length, lo, hi)
+        ch = params.chain()
+        self.arm = ArmModel(ch, params.pen_mount.offset, params.pen_mount.axis, lo, hi)
+        self.base = base_placement(ch)
         self.dt = 1.0 / params.control_rate
+        self._start: np.ndarray | None = None
+
+    def to_root(self, p, direction: bool = False) -> np.ndarray:
+        """A base-frame point (or, ``direction``, a vector) in the root frame."""
+        v = np.asarray(p, float)
+        return self.base[:3, :3] @ v + (0.0 if direction else self.base[:3, 3])
+
+    @property
+    def start(self) -> np.ndarray:
+        """The start (and end) posture: the profile's, or found by IK with the pen
+        ``start_distance`` in front of the board centre, pointing at it."""
+        if self._start is None:
+            if self.p.start_posture is not None:
+                self._start = np.array(self.p.start_posture, float)
+            else:
+                b = self.p.board
+                n = self.to_root(b.normal, True)
+                n = n / np.linalg.norm(n)
+                target = self.to_root(b.center) + self.p.start_distance * n
+                s = self.arm.solve(target, -n, self.arm.mid, 300, settle=250)
+                if not s.ok:
+                    raise PlanningError(
+                        f"no start posture puts the pen {self.p.start_distance * 100:.0f} cm in front of the board "
+                        f"centre (it misses by {s.pos_err * 1e3:.1f} mm): give backend.params.start_posture or "
+                        "move the board (ergoframe place --robot … suggests one)")
+                self._start = s.q.copy()
+        return self._start
 
     @property
     def joint_names(self) -> list[str]:
@@ -41,7 +74,7 @@ class BaxterPipeline:
 
     def board(self, size: tuple[float, float]) -> Board:
         b = self.p.board
-        return Board.from_center(b.center, b.normal, b.up, size)
+        return Board.from_center(self.to_root(b.center), self.to_root(b.normal, True), self.to_root(b.up, True), size)
 
     def solve(self, t: np.ndarray, xy: np.ndarray, size: tuple[float, float],
               pen_down: np.ndarray | None = None) -> Motion:
@@ -56,7 +89,7 @@ class BaxterPipeline:
         h = float(np.median(np.diff(t)))
         smooth = smooth_runs(xy, pen_down, h, self.p.smoothing)
         board = self.board(size)
-        motion = plan_motion(self.arm, board, self.limits, t, smooth, start=np.array(self.p.start_posture),
+        motion = plan_motion(self.arm, board, self.limits, t, smooth, start=self.start,
                              dt=self.dt, pen_lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
                              max_joint_step=self.p.max_joint_step, pen_down=pen_down)
         motion.info["smoothing_max_mm"] = float(np.linalg.norm(smooth - xy, axis=1).max() * 1e3)
@@ -170,3 +203,6 @@ def _distance_to_path(P: np.ndarray, path: np.ndarray, idx: np.ndarray, window: 
                     / np.maximum(np.einsum("kij,kij->ki", ab, ab), 1e-18), 0.0, 1.0)
         out[c0:c0 + chunk] = np.linalg.norm(a + u[..., None] * ab - Pc[:, None, :], axis=2).min(axis=1)
     return out
+
+
+BaxterPipeline = ArmPipeline  # the name before the arm backend was generalised (tests, benchmarks)

@@ -254,7 +254,7 @@ def pen_lift_segment(arm: ArmModel, board: Board, limits: Limits, q: np.ndarray,
     xy, height = board.canvas(p)
     h0 = float(height[0])
     if h0 >= lift - 1e-4:  # already off the board (stopped during the approach or return)
-        z = np.zeros((2, 7))
+        z = np.zeros((2, len(q)))
         return Segment("lift", np.stack([q, q]), z, z.copy(), np.zeros(2))
     h1 = lift
     n = max(2, int(np.ceil((h1 - h0) / (speed * dt))) + 1)

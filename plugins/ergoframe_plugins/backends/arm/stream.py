@@ -117,13 +117,14 @@ class Streamer:
     def __init__(self, limits: Limits, dt: float, lookahead: float, replan: float = 0.005):
         self.rk = require("ruckig", "Ruckig", "ruckig", ErgoframeError)
         self.limits = limits
+        self.dof = len(limits.lower)
         self.dt = float(dt)
         self.L = max(1, int(round(lookahead / dt)))
         self.m = max(1, min(self.L, int(round(replan / dt))))
 
     def _input(self):
         rk, lim = self.rk, self.limits
-        inp = rk.InputParameter(7)
+        inp = rk.InputParameter(len(lim.lower))
         inp.max_velocity = lim.velocity
         inp.max_acceleration = lim.acceleration
         inp.max_jerk = lim.jerk
@@ -141,10 +142,11 @@ class Streamer:
         lift from a standstill posture."""
         rk = self.rk
         stop = stop or StopRequest()
-        otg = rk.Ruckig(7, self.dt)
+        n = len(self.limits.lower)
+        otg = rk.Ruckig(n, self.dt)
         inp = self._input()
-        out = rk.OutputParameter(7)
-        cols = _Columns(self.dt, len(ref["q"]) + 64)
+        out = rk.OutputParameter(n)
+        cols = _Columns(self.dt, n, len(ref["q"]) + 64)
         errors: list[str] = []
         pace = _Pacer(self.dt) if realtime else None
 
@@ -160,10 +162,10 @@ class Streamer:
 
         # Tick 0 is the reference's first (rest) state.
         q0 = np.asarray(ref["q"][0], float)
-        cols.add(q0.tolist(), [0.0] * 7, [0.0] * 7)
+        cols.add(q0.tolist(), [0.0] * n, [0.0] * n)
         inp.current_position = q0
-        inp.current_velocity = np.zeros(7)
-        inp.current_acceleration = np.zeros(7)
+        inp.current_velocity = np.zeros(n)
+        inp.current_acceleration = np.zeros(n)
         deliver(0, int(ref["phase"][0]))
         if pace is not None:
             pace.start()
@@ -189,8 +191,8 @@ class Streamer:
         rk = self.rk
         _set_current(inp, cols)
         inp.control_interface = rk.ControlInterface.Velocity
-        inp.target_velocity = np.zeros(7)
-        inp.target_acceleration = np.zeros(7)
+        inp.target_velocity = np.zeros(self.dof)
+        inp.target_acceleration = np.zeros(self.dof)
         inp.minimum_duration = None
         ph = PHASES.index("stop")
         n0 = len(cols)
@@ -208,11 +210,11 @@ class Streamer:
         returns its phase index and the ticks it took."""
         n0 = len(cols)
         never = StopRequest()  # after a stop there is no further fallback than standing still
-        otg = self.rk.Ruckig(7, self.dt)
+        otg = self.rk.Ruckig(self.dof, self.dt)
         inp = self._input()
         inp.current_position = seg.q[0]
-        inp.current_velocity = np.zeros(7)
-        inp.current_acceleration = np.zeros(7)
+        inp.current_velocity = np.zeros(self.dof)
+        inp.current_acceleration = np.zeros(self.dof)
         ph = PHASES.index(seg.phase)
         self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
         return ph, len(cols) - n0
@@ -267,10 +269,10 @@ class _Columns:
     """The commands so far, in preallocated arrays: keeping Ruckig's outputs as Python lists
     would leave millions of float objects for the garbage collector to walk at 1 kHz."""
 
-    def __init__(self, dt: float, capacity: int = 1024):
+    def __init__(self, dt: float, dof: int, capacity: int = 1024):
         self.dt = dt
         self.n = 0
-        self._a = np.empty((3, max(capacity, 16), 7))
+        self._a = np.empty((3, max(capacity, 16), dof))
 
     def add(self, q, qd, qdd) -> None:
         n = self.n

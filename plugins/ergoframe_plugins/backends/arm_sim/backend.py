@@ -1,7 +1,7 @@
-"""The ``baxter_sim`` backend: the baxter pipeline, played by a PyBullet simulation of the arm.
+"""The ``arm_sim`` backend: the arm pipeline, played by a PyBullet simulation of the arm.
 
-Planning, IK, reachability, approach and lift and the Ruckig stream are the ``baxter``
-backend's :class:`BaxterPipeline`, unchanged. Where the real backend puts each command on the
+Planning, IK, reachability, approach and lift and the Ruckig stream are the ``arm``
+backend's :class:`ArmPipeline`, unchanged. Where the real backend puts each command on the
 wire, this one hands it to PyBullet's position control and steps the physics
 ``physics_substeps`` times per control tick; between ticks the joint servo follows the
 commanded state (q + q̇ τ + ½ q̈ τ²), as a joint controller interpolating its set-point does
@@ -11,35 +11,36 @@ it touches the board (ink.py).
 from __future__ import annotations
 
 import time
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ergoframe.errors import deprecated
 from ergoframe.interfaces import Backend
 
-from ..baxter.pipeline import BaxterPipeline
-from ..baxter.stream import StopRequest, StreamStopped, stop_on_signals
-from .params import BaxterSimParams, CameraParams
+from ..arm.pipeline import ArmPipeline
+from ..arm.stream import StopRequest, StreamStopped, stop_on_signals
+from .params import ArmSimParams, BaxterSimParams, CameraParams
 from .simulation import SimWarning, Simulation
 from .world import SimWorld, WorldConfig
 
-__all__ = ["BaxterSimBackend", "BaxterSimParams", "CameraParams", "SimWarning"]
+__all__ = ["ArmSimBackend", "ArmSimParams", "BaxterSimBackend", "BaxterSimParams", "CameraParams", "SimWarning"]
 
 
-class BaxterSimBackend(Backend):
-    """Baxter drawing on a board in a PyBullet simulation (parameters: BaxterSimParams, robots/baxter_sim.yaml)."""
+class ArmSimBackend(Backend):
+    """A serial arm drawing on a board in a PyBullet simulation (parameters: ArmSimParams; docs/arms.md)."""
 
-    name = "baxter_sim"
-    Params = BaxterSimParams
-    cli_params = ("gui", "frames")  # `ergoframe draw --robot baxter_sim --gui --frames N`
+    name = "arm_sim"
+    Params = ArmSimParams
+    cli_params = ("gui", "frames")  # `ergoframe draw --robot panda_sim --gui --frames N`
     renamed_params: ClassVar[dict[str, str]] = {"pen_speed": "approach_speed"}  # old → new
 
-    def pipeline(self) -> BaxterPipeline:
-        return BaxterPipeline(self.params)
+    def pipeline(self) -> ArmPipeline:
+        return ArmPipeline(self.params)
 
     def world_config(self, pen_width: float) -> WorldConfig:
         p = self.params
-        return WorldConfig(side=p.arm, pen_length=p.pen_length, pen_radius=max(0.5 * pen_width, 0.001),
+        return WorldConfig(chain=p.chain(), pen_offset=p.pen_mount.offset, pen_axis=p.pen_mount.axis, pen_radius=max(0.5 * pen_width, 0.001),
                            physics_dt=1.0 / (p.control_rate * p.physics_substeps),
                            position_gain=p.position_gain, velocity_gain=p.velocity_gain,
                            tip_stiffness=p.tip_stiffness, tip_damping=p.tip_damping, press_depth=p.press_depth,
@@ -54,7 +55,7 @@ class BaxterSimBackend(Backend):
         wall0 = time.perf_counter()
         with SimWorld(self.world_config(job.pen_width), motion.board) as world:
             load_seconds = time.perf_counter() - wall0
-            sim = Simulation(world, pipe, p, job, motion)
+            sim = Simulation(world, pipe, p, job, motion, camera_view(pipe, p.camera, motion.board))
             stop = StopRequest()
             with stop_on_signals(stop):
                 res = pipe.stream(motion, send=sim.send, stop=stop, realtime=p.gui)
@@ -65,3 +66,37 @@ class BaxterSimBackend(Backend):
             sim_wall = time.perf_counter() - wall0 - load_seconds
             camera = sim.camera_image(p.camera.width, p.camera.height)
         return sim.finish(res, t, xy, run_dir, camera, load_seconds, sim_wall)
+
+
+def camera_view(pipe: ArmPipeline, cam: CameraParams, board) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(eye, target, up) in the root frame: the profile's, or, where it gives none, a view of
+    the whole board from in front of it, to one side and above, at a distance that fits the
+    board into ~70 % of the field of view."""
+    up = pipe.to_root(cam.up, True)
+    Lx, Ly = board.size
+    centre = board.points(np.array([[Lx / 2, Ly / 2]]))[0]
+    target = pipe.to_root(cam.target) if cam.target is not None else centre
+    if cam.eye is not None:
+        return pipe.to_root(cam.eye), target, up
+    d = 0.5 * max(Lx, Ly * cam.width / cam.height) / np.tan(np.radians(cam.fov) / 2) / 0.7
+    r, u, n = board.T[:3, 0], board.T[:3, 1], board.T[:3, 2]
+    # In front, and off to the side opposite the arm's base (so the arm hides less of the board).
+    side = -np.sign(r @ (board.T[:3, 3] - pipe.base[:3, 3])) or 1.0
+    direction = n + 0.45 * side * r + 0.35 * u
+    eye = centre + d * direction / np.linalg.norm(direction)
+    if abs(up @ n) > 0.95:  # a table-top board seen from above: the canvas's up is the picture's up
+        up = u
+    return eye, target, up
+
+
+class BaxterSimBackend(ArmSimBackend):
+    """The ``baxter_sim`` backend of earlier releases: the arm_sim backend with Baxter's facts
+    from ``arm`` and ``pen_length``. Deprecated: use ``backend: {name: arm_sim}`` (robots/baxter_sim.yaml)."""
+
+    name = "baxter_sim"
+    Params = BaxterSimParams
+
+    def __init__(self, _where: str = "", **params: Any):
+        deprecated("backend 'baxter_sim' is deprecated: use backend 'arm_sim' with the Baxter facts of "
+                   "robots/baxter_sim.yaml (the old name is accepted until the next release)")
+        super().__init__(_where, **params)

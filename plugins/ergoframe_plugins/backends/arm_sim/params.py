@@ -1,21 +1,24 @@
-"""The baxter_sim backend's profile parameters: the baxter backend's (same board, arm, limits,
+"""The arm_sim backend's profile parameters: the arm backend's (same robot, board, limits,
 stream) plus the simulation's and the camera's."""
 from __future__ import annotations
 
 import numpy as np
+from typing import Optional
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..baxter.params import BaxterParams, Vec3
+from ..arm.params import ArmParams, Vec3, baxter_params
 
-__all__ = ["BaxterSimParams", "CameraParams", "MIN_PHYSICS_RATE"]
+__all__ = ["ArmSimParams", "BaxterSimParams", "CameraParams", "MIN_PHYSICS_RATE"]
 
 MIN_PHYSICS_RATE = 240.0  # Hz: below this PyBullet's contacts and servos get coarse
 
 
 class CameraParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    eye: Vec3 = Field((0.05, -1.15, 0.62), description="camera position, base frame, m")
-    target: Vec3 = Field((0.74, -0.66, 0.25), description="point the camera looks at, base frame, m")
+    eye: Optional[Vec3] = Field(None, description="camera position, base frame, m (null: in front of the "
+                                "board, to the side and above, seeing all of it)")
+    target: Optional[Vec3] = Field(None, description="point the camera looks at, base frame, m (null: the board centre)")
     up: Vec3 = Field((0.0, 0.0, 1.0), description="camera up direction")
     fov: float = Field(38.0, gt=5.0, lt=150.0, description="vertical field of view, degrees")
     width: int = Field(640, ge=64, le=2048, description="camera.png width, px")
@@ -23,8 +26,8 @@ class CameraParams(BaseModel):
     frame_width: int = Field(320, ge=64, le=1280, description="animation frame width, px (height keeps the aspect)")
 
 
-class BaxterSimParams(BaxterParams):
-    """The baxter backend's parameters (same board, arm, limits, stream) plus the simulation's.
+class ArmSimParams(ArmParams):
+    """The arm backend's parameters (same robot, board, limits, stream) plus the simulation's.
 
     There is no transport: the simulation is where the commands go.
     """
@@ -58,3 +61,19 @@ class BaxterSimParams(BaxterParams):
             raise ValueError(f"physics rate control_rate × physics_substeps = {rate:g} Hz is below "
                              f"{MIN_PHYSICS_RATE:g} Hz; use physics_substeps ≥ {need}")
         return self
+
+
+BAXTER_CAMERA = {"eye": (0.05, -1.15, 0.62), "target": (0.74, -0.66, 0.25), "fov": 38.0}  # beside the right arm
+
+
+class BaxterSimParams(ArmSimParams):
+    """The deprecated ``baxter_sim`` backend's parameters: ``arm`` and ``pen_length`` stand for
+    Baxter's URDF facts (as for ``baxter``), and the camera defaults to the one beside the right arm."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _baxter(cls, data):
+        d = baxter_params(data)
+        if isinstance(d, dict):
+            d["camera"] = {**BAXTER_CAMERA, **dict(d.get("camera") or {})}
+        return d

@@ -17,11 +17,11 @@ import numpy as np
 
 from ergoframe.interfaces import Execution
 
-from ..baxter.pipeline import BaxterPipeline, drawing_span, motion_summary
-from ..baxter.planning import PHASES
-from ..baxter.stream import StreamResult
+from ..arm.pipeline import ArmPipeline, drawing_span, motion_summary
+from ..arm.planning import PHASES
+from ..arm.stream import StreamResult
 from .ink import InkGrid, ink_likeness, overlay
-from .params import BaxterSimParams
+from .params import ArmSimParams
 from .world import SimWorld, project
 
 __all__ = ["Simulation", "SimWarning"]
@@ -34,8 +34,9 @@ class SimWarning(UserWarning):
 class Simulation:
     """The per-run state: what each streamed command does in the world, and what it left."""
 
-    def __init__(self, world: SimWorld, pipe: BaxterPipeline, p: BaxterSimParams, job, motion):
+    def __init__(self, world: SimWorld, pipe: ArmPipeline, p: ArmSimParams, job, motion, view):
         self.w, self.pipe, self.p, self.job, self.motion = world, pipe, p, job, motion
+        self.view = view  # camera (eye, target, up), root frame
         self.size = job.size
         self.n = p.physics_substeps
         self.h = pipe.dt / self.n
@@ -43,7 +44,7 @@ class Simulation:
         T = motion.board.T  # the canvas frame in the base frame, as plain tuples for send()
         self.canvas_origin, self.canvas_x, self.canvas_y, self.canvas_normal = (
             tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
-        q0 = np.array(p.start_posture)
+        q0 = pipe.start
         world.reset_arm(q0)
         self.q_sim = [world.joints()[0]]
         self.tip_sim = [world.tip()]
@@ -97,7 +98,8 @@ class Simulation:
     def camera_image(self, width: int, height: int) -> np.ndarray:
         c = self.p.camera
         w = self.w
-        view, proj = w.matrices(c.eye, c.target, c.up, c.fov, width, height)
+        eye, target, up = self.view
+        view, proj = w.matrices(eye, target, up, c.fov, width, height)
         rgb, seg = w.render(width, height, view, proj)
         Lx, Ly = self.size
         corners = self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]),
@@ -210,7 +212,8 @@ class Simulation:
         force_draw = contact.force[contact.drawing]
         sim_seconds = len(contact.phase) * self.h
         return {
-            "arm": p.arm,
+            "arm": p.robot_label,
+            "joints": list(p.joints),
             "control_rate": p.control_rate,
             "physics_rate": p.control_rate * p.physics_substeps,
             "ink_metric": ink.metric,

@@ -1,21 +1,24 @@
-"""The URDF PyBullet loads: example-robot-data's Baxter with a marker fixed to the gripper.
+"""The URDF PyBullet loads: the profile's robot with a pen fixed to its tip frame.
 
-The pen is a link of the robot (a fixed joint to ``<side>_gripper``), so it is as rigid as
-the arm; its barrel's collision ends ``TIP_CLEARANCE`` behind the tip, where a sphere of the
-pen's radius is the only part that touches. Only the drawing arm moves: every other joint
-(the other arm, the head, the fingers) is welded at its zero posture (type fixed), which is
-what their servos held anyway, so PyBullet can merge the fixed links into their parents.
+The pen is a link of the robot (a fixed joint to the tip frame, the flange), so it is as rigid
+as the arm; its barrel's collision ends ``TIP_CLEARANCE`` behind the tip, where a sphere of the
+pen's radius is the only part that touches. Only the moving joints move: every other joint
+(another arm, a head, the fingers) is welded at its zero posture (type fixed), which is what
+their servos hold anyway, so PyBullet can merge the fixed links into their parents.
 """
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
+import numpy as np
+
 from ergoframe.errors import PluginError
 
-from ..baxter.kinematics import JOINTS, urdf_path
+from ..arm.kinematics import Chain, pen_rotation
 
-__all__ = ["prepared_urdf", "check_meshes", "PEN_LINK", "PEN_BODY_RADIUS", "TIP_CLEARANCE"]
+__all__ = ["prepared_urdf", "check_meshes", "pen_length", "PEN_LINK", "PEN_BODY_RADIUS", "TIP_CLEARANCE"]
 
 PEN_LINK = "pen"
 PEN_BODY_RADIUS = 0.009  # a whiteboard marker's barrel, m
@@ -26,28 +29,46 @@ def check_meshes(urdf: Path, share: Path) -> list[Path]:
     """Every mesh the URDF names, resolved; PluginError naming the first missing one."""
     text = urdf.read_text()
     paths = []
-    for uri in sorted(set(re.findall(r'filename="([^"]+)"', text))):
+    # <mesh filename=…> only: a URDF's Gazebo section names plugin libraries the same way.
+    for uri in sorted(set(re.findall(r'<mesh\b[^>]*\bfilename="([^"]+)"', text))):
         p = share / uri[len("package://"):] if uri.startswith("package://") else (urdf.parent / uri)
         if not p.is_file():
-            raise PluginError(f"the Baxter URDF {urdf} names the mesh {p}, which does not exist: reinstall "
+            raise PluginError(f"the URDF {urdf} names the mesh {p}, which does not exist: reinstall "
                               "example-robot-data (pip install --force-reinstall example-robot-data)")
         paths.append(p)
     return paths
 
 
-def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Path | None = None,
-                  share: Path | None = None) -> str:
-    """The URDF text with absolute mesh paths, a pen link fixed to ``<side>_gripper`` and every
-    joint but the drawing arm's seven welded (type fixed)."""
-    if urdf_file is None:
-        urdf_file, share = urdf_path()
+def pen_length(offset, axis) -> float:
+    """The pen's length from where it is held to its tip: the offset's share along the axis
+    (at least 5 cm, so a pen mounted beside the flange still has a barrel)."""
+    return max(float(np.dot(offset, axis)), 0.05)
+
+
+def _rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """URDF roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll)) of a rotation matrix."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+
+
+def prepared_urdf(ch: Chain, offset, axis, pen_radius: float) -> str:
+    """The URDF text with absolute mesh paths, a pen link fixed to the tip frame (its tip at
+    ``offset``, along ``axis``, both in the tip frame) and every joint but the moving ones
+    welded (type fixed)."""
+    urdf_file, share = ch.urdf, ch.share
     if not urdf_file.is_file():
-        raise PluginError(f"no Baxter URDF at {urdf_file}: install example-robot-data (pip install example-robot-data)")
-    share = share if share is not None else urdf_file.parent
+        raise PluginError(f"no URDF at {urdf_file}: install example-robot-data (pip install example-robot-data)")
     check_meshes(urdf_file, share)
     text = urdf_file.read_text().replace('filename="package://', f'filename="{share.as_posix()}/')
-    text = _weld_all_but(text, {f"{side}_{j}" for j in JOINTS})
-    L, r = pen_length, pen_radius
+    # Relative mesh paths are relative to the URDF, not to the temporary copy PyBullet loads.
+    text = re.sub(r'(<mesh\b[^>]*\bfilename=")(?![/])([^"]+)"',
+                  lambda m: f'{m.group(1)}{(urdf_file.parent / m.group(2)).as_posix()}"', text)
+    text = _weld_all_but(text, set(ch.joints))
+    L, r = pen_length(offset, axis), pen_radius
+    R = pen_rotation(axis)
+    origin = np.asarray(offset, float) - L * R[:, 2]  # the pen's back end, in the tip frame
+    xyz = " ".join(f"{v:.6f}" for v in origin)
+    rpy = " ".join(f"{v:.9f}" for v in _rpy(R))
     barrel = L - TIP_CLEARANCE
     pen = f"""
   <link name="{PEN_LINK}">
@@ -61,8 +82,8 @@ def prepared_urdf(side: str, pen_length: float, pen_radius: float, urdf_file: Pa
     <collision><origin xyz="0 0 {barrel / 2:.6f}"/><geometry><cylinder radius="{PEN_BODY_RADIUS}" length="{barrel:.6f}"/></geometry></collision>
     <collision><origin xyz="0 0 {L - r:.6f}"/><geometry><sphere radius="{r:.6f}"/></geometry></collision>
   </link>
-  <joint name="{side}_pen_fixed" type="fixed">
-    <parent link="{side}_gripper"/><child link="{PEN_LINK}"/><origin xyz="0 0 0" rpy="0 0 0"/>
+  <joint name="ergoframe_pen_fixed" type="fixed">
+    <parent link="{ch.tip_frame}"/><child link="{PEN_LINK}"/><origin xyz="{xyz}" rpy="{rpy}"/>
   </joint>
 </robot>"""
     head, sep, _ = text.rpartition("</robot>")

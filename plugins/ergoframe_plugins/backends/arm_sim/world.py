@@ -1,14 +1,14 @@
-"""The PyBullet world: Baxter with the marker of urdf.py, and a board.
+"""The PyBullet world: the profile's arm with the pen of urdf.py, and a board.
 
 The pen tip's contact is made compliant (``tip_stiffness``), as a felt tip is. The board is
 a static box whose front face lies ``press_depth`` in front of the plane the planner drew on,
 so position control presses the tip into it by about that much. Collisions: robot links
 against the board only (self-collision off, as on the real arm's planner); the finger boxes
 end ~5 mm past the gripper, ~115 mm behind the pen tip (measured). PyBullet merges every
-fixed link of the welded URDF into its parent, so the pen is part of the ``<side>_wrist``
-body and the robot has seven links: each physics step costs ~24 µs instead of ~180 µs
-(Featherstone's cost grows with the links and motors). The tip is the wrist frame times the
-URDF's fixed offset to the pen tip. The merged base (torso, head, other arm) is static, and
+fixed link of the welded URDF into its parent, so the pen is part of the last moving link
+(Baxter's ``<side>_wrist``) and the robot has one link per moving joint (Baxter: seven links: each physics step costs ~24 µs instead of ~180 µs
+(Featherstone's cost grows with the links and motors)). The tip is the wrist frame times the
+URDF's fixed offset to the pen tip. The merged base (Baxter's torso, head, other arm) is static, and
 PyBullet makes no contacts between two static bodies, so a board that cuts into it is
 refused when the world is built.
 """
@@ -25,10 +25,10 @@ import numpy as np
 
 from ergoframe.errors import PlanningError, PluginError, UsageError
 
-from ..baxter.board import Board
-from ..baxter.dependencies import require
-from ..baxter.kinematics import JOINTS, pen_tip_placement
-from .urdf import PEN_BODY_RADIUS, prepared_urdf
+from ..arm.board import Board
+from ..arm.dependencies import require
+from ..arm.kinematics import Chain, pen_tip_placement
+from .urdf import PEN_BODY_RADIUS, pen_length, prepared_urdf
 
 __all__ = ["SimWorld", "WorldConfig", "pybullet_module", "project"]
 
@@ -41,7 +41,7 @@ PEN_TIP_TOLERANCE = 0.002
 def pybullet_module():
     with _quiet(sys.stderr):  # "pybullet build time: …", printed by its C++ side on import
         # PluginError: at plugin load the plugin is listed as broken, with this reason.
-        return require("pybullet", "PyBullet", "pybullet", PluginError, needed_by="the baxter_sim backend")
+        return require("pybullet", "PyBullet", "pybullet", PluginError, needed_by="the arm_sim backend")
 
 
 @contextmanager
@@ -67,8 +67,9 @@ def _quiet(stream=None):
 
 @dataclass(frozen=True)
 class WorldConfig:
-    side: str
-    pen_length: float
+    chain: Chain
+    pen_offset: tuple[float, float, float]
+    pen_axis: tuple[float, float, float]
     pen_radius: float
     physics_dt: float
     position_gain: float
@@ -130,29 +131,31 @@ class SimWorld:
         self._tune_joints_and_tip()
         self._make_board()
         if p.getClosestPoints(self.robot, self.board, 0.0, linkIndexA=-1, physicsClientId=c):
-            raise PlanningError("the board cuts into Baxter's body (torso, head or the other arm): move "
-                                "backend.params.board.center away from the robot")
+            raise PlanningError("the board cuts into the robot's fixed base (for Baxter: torso, head or the other "
+                                "arm): move backend.params.board.center away from the robot")
 
     def _load_robot(self) -> None:
-        """Baxter with the pen, fixed links merged; the arm's joint indices, the tip's offset
+        """The robot with the pen, fixed links merged; the arm's joint indices, the tip's offset
         in the wrist frame, the motors' force limits."""
         p, cfg, c = self.p, self.cfg, self.client
-        text = prepared_urdf(cfg.side, cfg.pen_length, cfg.pen_radius)
-        with tempfile.TemporaryDirectory(prefix="ergoframe-baxter-sim-") as tmp:
-            path = Path(tmp) / "baxter_pen.urdf"
+        text = prepared_urdf(cfg.chain, cfg.pen_offset, cfg.pen_axis, cfg.pen_radius)
+        with tempfile.TemporaryDirectory(prefix="ergoframe-arm-sim-") as tmp:
+            path = Path(tmp) / "robot_pen.urdf"
             path.write_text(text)
             with _quiet():
                 self.robot = p.loadURDF(str(path), useFixedBase=True, flags=p.URDF_MERGE_FIXED_LINKS,
                                         physicsClientId=c)
         names = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
                  for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
-        self.arm = [names[f"{cfg.side}_{j}"] for j in JOINTS]
+        self.arm = [names[j] for j in cfg.chain.joints]
         self.pen_link = self.arm[-1]  # the wrist body, the pen merged into it
-        T = pen_tip_placement(cfg.side, cfg.pen_length)
+        T = pen_tip_placement(cfg.chain, cfg.pen_offset, cfg.pen_axis)
         self._tip_offset = tuple(float(v) for v in T[:3, 3])
         self._tip_axis = tuple(float(v) for v in T[:3, 2])
-        self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] for j in self.arm]
-        self._kp, self._kd = [cfg.position_gain] * 7, [cfg.velocity_gain] * 7
+        # A URDF without an effort limit (0) would give a motor that cannot move: 100 N·m then.
+        self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] or 100.0 for j in self.arm]
+        n = len(self.arm)
+        self._kp, self._kd = [cfg.position_gain] * n, [cfg.velocity_gain] * n
 
     def _tune_joints_and_tip(self) -> None:
         p, cfg, c = self.p, self.cfg, self.client
@@ -184,10 +187,10 @@ class SimWorld:
     def reset_arm(self, q: np.ndarray) -> None:
         for j, v in zip(self.arm, q):
             self.p.resetJointState(self.robot, j, float(v), 0.0, physicsClientId=self.client)
-        self.command(q, np.zeros(7))
+        self.command(q, np.zeros(len(self.arm)))
 
     def command(self, q, qd) -> None:
-        """Position-control set-point (q, q̇) for the arm's seven joints (sequences of floats)."""
+        """Position-control set-point (q, q̇) for the arm's moving joints (sequences of floats)."""
         self.p.setJointMotorControlArray(
             self.robot, self.arm, self.p.POSITION_CONTROL, targetPositions=[float(v) for v in q],
             targetVelocities=[float(v) for v in qd], positionGains=self._kp, velocityGains=self._kd,
@@ -233,7 +236,7 @@ class SimWorld:
             return 0.0, []
         force, others = 0.0, set()
         (tx, ty, tz), (ax, ay, az) = at if at is not None else self.tip_and_axis()
-        reach, radius = self.cfg.pen_length, PEN_BODY_RADIUS + PEN_CONTACT_TOLERANCE
+        reach, radius = pen_length(self.cfg.pen_offset, self.cfg.pen_axis), PEN_BODY_RADIUS + PEN_CONTACT_TOLERANCE
         for pt in pts:
             if pt[3] == self.pen_link:
                 vx, vy, vz = pt[5][0] - tx, pt[5][1] - ty, pt[5][2] - tz
@@ -249,7 +252,7 @@ class SimWorld:
 
     def link_name(self, link: int) -> str:
         if link < 0:
-            return "base (torso, head, other arm)"
+            return "base (the robot's fixed links)"
         return self.p.getJointInfo(self.robot, link, physicsClientId=self.client)[12].decode()
 
     # -- camera ------------------------------------------------------------------------------
