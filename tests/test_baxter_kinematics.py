@@ -83,10 +83,10 @@ def test_joint_jump_is_reported_with_the_joint(pipe):
 @pytest.mark.parametrize("params, match", [
     ({"max_acceleration": [1, 2, 3]}, r"backend\.params\.max_acceleration.*7 values"),
     ({"max_jerk": [1, 1, 1, -1, 1, 1, 1]}, r"max_jerk.*e1 = -1"),
-    ({"start_posture": (0, 0, 0, 3.0, 0, 0, 0)}, r"start_posture right_e1 = 3 rad is outside"),
+    ({"start_posture": (0, 0, 0, 3.0, 0, 0, 0)}, r"start_posture.*right_e1 = 3 rad is outside"),
     ({"board": {"up": (-1, 0, 0)}}, r"board.*perpendicular"),
-    ({"max_velocity": [2.0] * 7}, r"max_velocity .*narrow.*1\.5"),
-    ({"position_limits": [[-3, 3]] * 7}, r"position_limits for right_s0"),
+    ({"max_velocity": [2.0] * 7}, r"max_velocity.*narrow.*1\.5"),
+    ({"position_limits": [[-3, 3]] * 7}, r"position_limits.*right_s0"),
     ({"control_rate": 2}, r"control_rate"),
     ({"arm": "middle"}, r"arm"),
     ({"pen_length": 0}, r"pen_length"),
@@ -171,5 +171,5 @@ def test_a_warm_solve_that_stalls_is_finished_without_flipping(pipe):
 ])
 def test_a_missing_dependency_says_what_to_install(monkeypatch, module, call, match):
     monkeypatch.setitem(sys.modules, module, None)  # `import module` now fails
-    with pytest.raises(ErgoframeError, match=r"the baxter backend " + match):
+    with pytest.raises(ErgoframeError, match=r"the arm backend " + match):
         call()

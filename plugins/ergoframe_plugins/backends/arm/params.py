@@ -167,6 +167,23 @@ class ArmParams(BaseModel):
                                  f"(the URDF's); got [{a:g}, {b:g}]")
         return v
 
+    @field_validator("start_posture")
+    @classmethod
+    def _start(cls, v, info: ValidationInfo):
+        names = _n(info)
+        if v is None or names is None:
+            return v
+        if len(v) != len(names):
+            raise ValueError(f"needs {len(names)} values (one per joint {', '.join(names)}), got {len(v)}")
+        lim = urdf_limits(cls._chain_of(info.data))
+        lo, hi = lim["lower"], lim["upper"]
+        if info.data.get("position_limits") is not None:
+            lo, hi = np.array(info.data["position_limits"]).T
+        for i, q in enumerate(v):
+            if not lo[i] <= q <= hi[i]:
+                raise ValueError(f"{names[i]} = {q:g} rad is outside its limits [{lo[i]:.3f}, {hi[i]:.3f}]")
+        return v
+
     @staticmethod
     def _chain_of(d: dict[str, Any]) -> Chain:
         return chain(d["urdf"], d["base_frame"], d["tip_frame"], tuple(d["joints"]))
@@ -178,15 +195,6 @@ class ArmParams(BaseModel):
         if self.max_velocity is None and (lim["velocity"] <= 0).any():
             none = [j for j, v in zip(ch.joints, lim["velocity"]) if v <= 0]
             raise ValueError(f"max_velocity is needed: the URDF gives no velocity limit for {', '.join(none)}")
-        if self.start_posture is not None:
-            plo, phi = self.limits_arrays()[:2]
-            if len(self.start_posture) != len(ch.joints):
-                raise ValueError(f"start_posture needs {len(ch.joints)} values (one per joint "
-                                 f"{', '.join(ch.joints)}), got {len(self.start_posture)}")
-            for i, q in enumerate(self.start_posture):
-                if not plo[i] <= q <= phi[i]:
-                    raise ValueError(f"start_posture {ch.joints[i]} = {q:g} is outside its limits "
-                                     f"[{plo[i]:.3f}, {phi[i]:.3f}]")
         return self
 
     def chain(self) -> Chain:
@@ -225,6 +233,8 @@ def baxter_params(data: Any) -> Any:
     if side not in ("right", "left"):
         raise ValueError(f"arm must be 'right' or 'left', got {side!r}")
     length = d.pop("pen_length", 0.12)
+    if not (isinstance(length, (int, float)) and 0 < length <= 0.5):
+        raise ValueError(f"pen_length must be a length from 0 to 0.5 m (past <arm>_gripper), got {length!r}")
     d.setdefault("urdf", "baxter")
     d.setdefault("base_frame", "base")
     d.setdefault("tip_frame", f"{side}_gripper")
