@@ -145,6 +145,16 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
                        "controller:cfec', 'ergoframe check dynamics:unicycle', 'ergoframe check robot:canvas'. "
                        "A bare NAME is looked up among controllers, dynamics models and backends.")
     c.add_argument("plugin", metavar="[KIND:]NAME")
+
+    pl = sub.add_parser("place", help="search a board pose and size the robot reaches everywhere, with margin",
+                        description="For a robot whose backend can search it (the arm backends): a board of the "
+                        "profile's orientation and canvas aspect that the arm reaches everywhere with margin, "
+                        "printed as a profile excerpt. Exit 1 when none exists.")
+    pl.add_argument("--robot", required=True, help="robot profile (name or YAML file)")
+    pl.add_argument("--margin", type=float, default=0.05, help="smallest distance of every joint to its limits, "
+                    "as a share of its range (default 0.05)")
+    pl.add_argument("--manipulability", type=float, default=0.3, help="smallest task manipulability, as a share "
+                    "of the arm's median over its workspace (default 0.3)")
     return ap
 
 
@@ -385,6 +395,20 @@ def cmd_check(a) -> int:
     return 1 if failed else 0
 
 
+def cmd_place(a) -> int:
+    from .errors import IncompatibleError
+    from .profile import build, load_profile
+
+    prof = load_profile(a.robot)
+    backend = build("backend", prof.backend.name, prof)
+    finder = getattr(backend, "place", None)
+    if finder is None:
+        raise IncompatibleError(f"place: backend '{prof.backend.name}' of robot {prof.name} cannot search a board "
+                                "placement (the arm backends can)")
+    print(finder(prof.size, margin=a.margin, manipulability=a.manipulability))
+    return 0
+
+
 _NO_ROOM = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 
@@ -457,7 +481,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.command is None:
             a = ap.parse_args(["draw", *argv])
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
-                "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare}[a.command](a)
+                "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare,
+                "place": cmd_place}[a.command](a)
     except ErgoframeError as exc:
         print(f"ergoframe: error: {exc.render(FLAGS)}{_notes(exc)}", file=sys.stderr)
         return exc.exit_code

@@ -38,6 +38,12 @@ class ArmBackend(Backend):
     def pipeline(self) -> ArmPipeline:
         return ArmPipeline(self.params)
 
+    def place(self, size: tuple[float, float], **options: float) -> str:
+        """A board this arm reaches everywhere with margin, as a profile excerpt (place.py)."""
+        from .place import excerpt, place  # noqa: PLC0415 - only `ergoframe place` needs it
+
+        return excerpt(place(self.params, size, **options))
+
     def execute(self, plan, job, run_dir):
         pipe = self.pipeline()
         t, xy = np.asarray(plan.t, float), np.asarray(plan.pen, float)

@@ -18,6 +18,7 @@ import numpy as np
 from ergoframe.errors import deprecated
 from ergoframe.interfaces import Backend
 
+from ..arm.backend import ArmBackend
 from ..arm.pipeline import ArmPipeline
 from ..arm.stream import StopRequest, StreamStopped, stop_on_signals
 from .params import ArmSimParams, BaxterSimParams, CameraParams
@@ -37,6 +38,8 @@ class ArmSimBackend(Backend):
 
     def pipeline(self) -> ArmPipeline:
         return ArmPipeline(self.params)
+
+    place = ArmBackend.place  # the same search: the simulated arm is the arm
 
     def world_config(self, pen_width: float) -> WorldConfig:
         p = self.params

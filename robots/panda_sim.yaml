@@ -1,0 +1,43 @@
+# Franka Emika Panda (example-robot-data's panda.urdf, seven joints) drawing the portrait on a
+# table-top board in a PyBullet simulation: the arm backend's IK, timing and Ruckig stream
+# played by position-controlled joints; ink where the simulated tip touches (docs/arms.md).
+# Seven joints for a 5-D pen task: two redundant degrees of freedom (one is the roll about
+# the pen), resolved by the IK's null-space pull toward mid-range.
+name: panda_sim
+description: Franka Panda in a PyBullet simulation, pen in the hand, table-top board (ink.png, camera.png).
+backend:
+  name: arm_sim
+  params:
+    urdf: panda                 # example-robot-data
+    tip_frame: panda_hand_tcp   # between the fingertips
+    joints: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6, panda_joint7]
+    pen_mount: {offset: [0.0, 0.0, 0.06], axis: [0.0, 0.0, 1.0]}  # pen held 6 cm out of the fingers
+    board:                      # base frame (panda_link0), m: lying on the table in front of the robot
+      center: [0.45, 0.0, 0.0]
+      normal: [0.0, 0.0, 1.0]
+      up: [1.0, 0.0, 0.0]       # the canvas's top is away from the robot
+    # Velocity: the URDF's. Acceleration and jerk: about half of Franka's published limits
+    # and a jerk that keeps the timing's smoothing window near Baxter's (~0.05 s).
+    max_acceleration: [7.0, 3.5, 5.0, 6.0, 7.0, 10.0, 10.0]
+    max_jerk: [280.0, 140.0, 200.0, 240.0, 280.0, 400.0, 400.0]
+    control_rate: 100
+    lookahead: 0.05
+    smoothing: 0.01
+    start_posture: null         # found by IK: pen start_distance above the board centre, pointing at it
+    physics_substeps: 3
+    board_margin: 0.03
+    camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
+canvas: {width: 0.2, height: 0.25}
+pen: {width: 0.0003, speed: 0.15}
+draw:
+  controller: cfec
+  dynamics: double_integrator
+  duration: 300
+  dt: 0.01
+  coefficients: 50
+  sample: portrait
+  contrast: auto
+  seed: 0
+dynamics:
+  double_integrator: {max_acceleration: 2.0}
+  single_integrator: {}

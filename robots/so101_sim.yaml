@@ -1,0 +1,46 @@
+# The low-cost SO-101 arm (example-robot-data's so101.urdf: five arm joints, the gripper held
+# still) drawing the portrait on a small table-top board in a PyBullet simulation
+# (docs/arms.md). Five joints for the 5-D pen task: exactly determined, no redundancy. The pen
+# is clamped across the gripper (perpendicular to wrist_roll's axis): along that axis the roll
+# would be the free one and the arm would be a joint short.
+name: so101_sim
+description: SO-101 (five joints) in a PyBullet simulation, pen across the gripper, small table-top board (ink.png, camera.png).
+backend:
+  name: arm_sim
+  params:
+    urdf: so101                 # example-robot-data
+    tip_frame: gripper_frame_link
+    joints: [shoulder_pan, shoulder_lift, elbow_flex, wrist_flex, wrist_roll]
+    pen_mount: {offset: [0.06, 0.0, 0.0], axis: [1.0, 0.0, 0.0]}  # 6 cm out across the gripper
+    board:                      # base frame (base_link), m: on the table, front left of the robot
+      center: [0.358, 0.199, -0.015]   # from `ergoframe place --robot so101_sim`
+      normal: [0.0, 0.0, 1.0]
+      up: [1.0, 0.0, 0.0]
+    # The URDF's 10 rad/s is not a hobby servo's: 3 rad/s, and moderate acceleration and jerk.
+    max_velocity: [3.0, 3.0, 3.0, 3.0, 3.0]
+    max_acceleration: [8.0, 8.0, 8.0, 8.0, 8.0]
+    max_jerk: [300.0, 300.0, 300.0, 300.0, 300.0]
+    pen_lift: 0.01
+    approach_speed: 0.02
+    start_distance: 0.05
+    control_rate: 100
+    lookahead: 0.05
+    smoothing: 0.01
+    start_posture: null         # found by IK: pen start_distance above the board centre, pointing at it
+    physics_substeps: 3
+    board_margin: 0.03
+    camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
+canvas: {width: 0.064, height: 0.08}
+pen: {width: 0.00012, speed: 0.05}
+draw:
+  controller: cfec
+  dynamics: double_integrator
+  duration: 300
+  dt: 0.01
+  coefficients: 50
+  sample: portrait
+  contrast: auto
+  seed: 0
+dynamics:
+  double_integrator: {max_acceleration: 1.0}
+  single_integrator: {}

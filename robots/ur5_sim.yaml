@@ -1,0 +1,45 @@
+# Universal Robots UR5 (example-robot-data's ur5_robot.urdf, six joints) drawing the portrait
+# on a table-top board in a PyBullet simulation (docs/arms.md). Six joints for a 5-D pen task:
+# one redundant degree of freedom, the roll about the pen (wrist_3 turns about the tool axis),
+# left to the IK's null-space pull toward mid-range.
+name: ur5_sim
+description: Universal Robots UR5 in a PyBullet simulation, pen on the tool flange, table-top board (ink.png, camera.png).
+backend:
+  name: arm_sim
+  params:
+    urdf: ur5_robot             # example-robot-data
+    tip_frame: tool0            # the tool flange
+    joints: [shoulder_pan_joint, shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, wrist_3_joint]
+    pen_mount: {offset: [0.0, 0.0, 0.10], axis: [0.0, 0.0, 1.0]}  # pen 10 cm out of the flange
+    board:                      # base frame (base_link), m: on the table in front of the robot
+      center: [0.45, 0.0, 0.0]
+      normal: [0.0, 0.0, 1.0]
+      up: [1.0, 0.0, 0.0]
+    # ±2π position limits are the URDF's; they are narrowed to ±π so the IK's mid-range pull
+    # keeps the wrist away from full turns (any posture is reachable inside ±π).
+    position_limits: [[-3.14, 3.14], [-3.14, 3.14], [-3.14, 3.14], [-3.14, 3.14], [-3.14, 3.14], [-3.14, 3.14]]
+    # UR publishes no joint acceleration/jerk limits: moderate ones, as for Baxter.
+    max_velocity: [2.0, 2.0, 2.0, 3.0, 3.0, 3.0]
+    max_acceleration: [4.0, 4.0, 4.0, 8.0, 8.0, 8.0]
+    max_jerk: [150.0, 150.0, 150.0, 300.0, 300.0, 300.0]
+    control_rate: 100
+    lookahead: 0.05
+    smoothing: 0.01
+    start_posture: null         # found by IK: pen start_distance above the board centre, pointing at it
+    physics_substeps: 3
+    board_margin: 0.03
+    camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
+canvas: {width: 0.25, height: 0.3}
+pen: {width: 0.00035, speed: 0.15}
+draw:
+  controller: cfec
+  dynamics: double_integrator
+  duration: 300
+  dt: 0.01
+  coefficients: 50
+  sample: portrait
+  contrast: auto
+  seed: 0
+dynamics:
+  double_integrator: {max_acceleration: 2.0}
+  single_integrator: {}

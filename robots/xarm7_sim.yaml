@@ -1,0 +1,41 @@
+# UFactory xArm7 (example-robot-data's xarm7.urdf, seven joints) drawing the portrait on a
+# table-top board in a PyBullet simulation (docs/arms.md). Seven joints for a 5-D pen task:
+# two redundant degrees of freedom, resolved by the IK's null-space pull toward mid-range.
+name: xarm7_sim
+description: UFactory xArm7 in a PyBullet simulation, pen on the end-effector flange, table-top board (ink.png, camera.png).
+backend:
+  name: arm_sim
+  params:
+    urdf: xarm7                 # example-robot-data
+    tip_frame: link_eef         # the end-effector flange
+    joints: [joint1, joint2, joint3, joint4, joint5, joint6, joint7]
+    pen_mount: {offset: [0.0, 0.0, 0.10], axis: [0.0, 0.0, 1.0]}
+    board:                      # base frame (link_base), m: on the table in front of the robot
+      center: [0.40, 0.0, 0.0]
+      normal: [0.0, 0.0, 1.0]
+      up: [1.0, 0.0, 0.0]
+    position_limits: [[-3.14, 3.14], [-2.059, 2.094], [-3.14, 3.14], [-0.19, 3.927], [-3.14, 3.14], [-1.69, 3.14], [-3.14, 3.14]]
+    max_velocity: [2.0, 2.0, 2.0, 2.0, 3.0, 3.0, 3.0]
+    max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]
+    max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]
+    control_rate: 100
+    lookahead: 0.05
+    smoothing: 0.01
+    start_posture: null         # found by IK: pen start_distance above the board centre, pointing at it
+    physics_substeps: 3
+    board_margin: 0.03
+    camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
+canvas: {width: 0.2, height: 0.25}
+pen: {width: 0.0003, speed: 0.15}
+draw:
+  controller: cfec
+  dynamics: double_integrator
+  duration: 300
+  dt: 0.01
+  coefficients: 50
+  sample: portrait
+  contrast: auto
+  seed: 0
+dynamics:
+  double_integrator: {max_acceleration: 2.0}
+  single_integrator: {}
