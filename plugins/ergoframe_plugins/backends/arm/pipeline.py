@@ -62,9 +62,10 @@ class ArmPipeline:
                 s = self.arm.solve(target, -n, self.arm.mid, 300, settle=250)
                 if not s.ok:
                     raise PlanningError(
-                        f"no start posture puts the pen {self.p.start_distance * 100:.0f} cm in front of the board "
-                        f"centre (it misses by {s.pos_err * 1e3:.1f} mm): give backend.params.start_posture or "
-                        "move the board (ergoframe place --robot … suggests one)")
+                        f"the board centre is out of reach of the arm: no posture puts the pen "
+                        f"{self.p.start_distance * 100:.0f} cm in front of it (the IK ends {s.pos_err * 1e3:.0f} mm "
+                        "away); move backend.params.board.center (ergoframe place --robot … suggests one) or give "
+                        "backend.params.start_posture")
                 self._start = s.q.copy()
         return self._start
 
