@@ -35,7 +35,7 @@ pen: {width: 0.00012, speed: 0.05}
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 300
+  duration: 180
   dt: 0.01
   coefficients: 50
   sample: portrait

@@ -30,7 +30,7 @@ pen: {width: 0.0003, speed: 0.15}
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 300
+  duration: 180
   dt: 0.01
   coefficients: 50
   sample: portrait
