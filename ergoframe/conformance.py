@@ -283,7 +283,13 @@ def _dynamics_checks(name: str) -> Iterator[Check]:
 
 # -- backends and robots ---------------------------------------------------------------------
 def _robot_checks(robot: str) -> Iterator[Check]:
-    """A short real run with the profile; the run directory must meet the contract."""
+    """A short real run with the profile; the run directory must meet the contract.
+
+    A backend may offer more (all optional, found by name): ``conformance_limits(run_dir)``
+    lists what in the run breaks the robot's limits; ``conformance_params(kind, params)`` gives
+    backend-parameter overrides for ``"unreachable"`` (a placement the robot cannot reach: the
+    run must be refused before anything is written) and ``"paced"`` (streaming at the robot's
+    pace: SIGTERM mid-stream must stop it safely, exit 128 + 15, no run directory)."""
     state: dict = {}
 
     def run():
@@ -322,17 +328,87 @@ def _robot_checks(robot: str) -> Iterator[Check]:
     yield Check("robot", robot, "writes_the_run_contract", contract)
     yield Check("robot", robot, "metric_recomputes_from_files", recomputes)
 
+    from .profile import build, load_profile
+
+    try:
+        prof = load_profile(robot)
+        backend = build("backend", prof.backend.name, prof)
+    except ErgoframeError:
+        return  # the run checks above report it
+    limits = getattr(backend, "conformance_limits", None)
+    overrides = getattr(type(backend), "conformance_params", None)
+    if limits is not None:
+        def within_limits():
+            bad = limits(run().out)
+            assert not bad, "; ".join(bad)
+
+        yield Check("robot", robot, "stays_within_limits", within_limits)
+    if overrides is not None and overrides("unreachable", backend.params) is not None:
+        def refuses_unreachable():
+            from .draw import draw
+
+            d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+            try:
+                draw(robot, text="N", duration=2.0, coefficients=6, out=d / "run",
+                     backend_params=overrides("unreachable", backend.params))
+            except PlanningError as exc:
+                assert "\n" not in str(exc) and "reach" in str(exc), f"the refusal must say why in one line: {exc}"
+            else:
+                raise AssertionError("an unreachable placement was drawn instead of refused")
+            assert not (d / "run").exists() and not any(d.iterdir()), "a refused run left files"
+
+        yield Check("robot", robot, "refuses_what_it_cannot_reach", refuses_unreachable)
+    if overrides is not None and overrides("paced", backend.params) is not None:
+        def stops_on_sigterm():
+            _stop_mid_stream(robot, overrides("paced", backend.params))
+
+        yield Check("robot", robot, "stops_safely_on_sigterm", stops_on_sigterm)
+
+
+def _stop_mid_stream(robot: str, params: dict, delays=(3.0, 8.0, 16.0), timeout: float = 120.0) -> None:
+    """`ergoframe draw` paced like the robot; SIGTERM once its run directory is being written
+    (planning is over) and a moment has passed: exit 143, one line saying the stream stopped,
+    nothing left behind. A signal that came before the stream began (the IK and timing of a
+    loaded machine took longer) is tried again a little later."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for delay in delays:
+        d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+        # 10 s of drawing: paced, the stream lasts longer than that, well past the latest delay's start
+        args = [sys.executable, "-m", "ergoframe", "draw", "--robot", robot, "--text", "N", "--duration", "10",
+                "-K", "6", "--out", str(d / "run")]
+        for k, v in params.items():
+            args += ["--backend-param", f"{k}={json.dumps(v)}"]
+        p = subprocess.Popen(args, cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            t0 = time.monotonic()
+            while not any(x.name.endswith(".partial") for x in d.iterdir()):
+                assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
+                assert time.monotonic() - t0 < timeout, "the run never started executing"
+                time.sleep(0.05)
+            time.sleep(delay)  # into the stream
+            assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
+            p.send_signal(signal.SIGTERM)
+            _, err = p.communicate(timeout=60)
+        finally:
+            p.kill()
+        lines = [ln for ln in err.splitlines() if not ln.startswith("ergoframe: warning:")]
+        assert p.returncode == 128 + signal.SIGTERM, f"exit {p.returncode}, expected 143: {err[-500:]}"
+        assert len(lines) == 1 and "stopped by SIGTERM" in lines[0], err[-1000:]
+        assert not (d / "run").exists() and not any(x.name.endswith(".partial") for x in d.iterdir()), \
+            "a stopped run left a run directory"
+        if "stream" in lines[0]:
+            return
+    raise AssertionError(f"SIGTERM never reached the stream (it came before it began each time): {lines[0]}")
+
 
 def _backend_checks(name: str) -> Iterator[Check]:
     from .profile import load_profile, profile_paths
 
-    profiles = []
-    for robot, (path, _) in profile_paths().items():
-        try:
-            if load_profile(path).backend.name == name:
-                profiles.append(robot)
-        except ErgoframeError:
-            continue
     cls = registry.load("backend", name)
 
     def declared_flags():
@@ -342,12 +418,21 @@ def _backend_checks(name: str) -> Iterator[Check]:
         assert not unknown, f"cli_params names {unknown}, which are not fields of {cls.Params.__name__}"
 
     yield Check("backend", name, "cli_params_are_params", declared_flags)
+    if getattr(cls, "alias_of", None):
+        return  # a deprecated name: its profiles moved to the backend it stands for, checked there
+    profiles = []
+    for robot, (path, _) in profile_paths().items():
+        try:
+            if load_profile(path).backend.name == name:
+                profiles.append(robot)
+        except ErgoframeError:
+            continue
     if not profiles:
         def no_profile():
             raise AssertionError(f"no installed robot profile uses backend '{name}'; ship one to check it")
 
         yield Check("backend", name, "has_a_profile", no_profile)
-    for robot in profiles[:1]:
+    for robot in profiles:  # every profile: each is a different robot (another arm, another dialect)
         for c in _robot_checks(robot):
             yield Check("backend", name, f"{c.name}[{robot}]", c.fn)
 

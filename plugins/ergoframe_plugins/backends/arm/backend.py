@@ -38,6 +38,35 @@ class ArmBackend(Backend):
     def pipeline(self) -> ArmPipeline:
         return ArmPipeline(self.params)
 
+    @classmethod
+    def conformance_params(cls, kind: str, params) -> dict | None:
+        """Backend-parameter overrides for the conformance suite: ``unreachable`` (a board far
+        out of reach), ``paced`` (streaming at the robot's pace, so a signal lands mid-stream)."""
+        if kind == "unreachable":
+            board = params.board.model_dump()
+            board["center"] = [10.0 * (1.0 + abs(c)) for c in board["center"]]
+            return {"board": board}
+        if kind == "paced":
+            return {"transport": {"name": "file", "params": {"realtime": True}}}
+        return None
+
+    def conformance_limits(self, run_dir) -> list[str]:
+        """What in a run's joints.csv breaks this profile's limits (position, and velocity from
+        the commanded positions' differences); empty when nothing does."""
+        from ergoframe.run import read_csv  # noqa: PLC0415
+
+        cols = read_csv(run_dir / "joints.csv")
+        lo, hi, vel = self.params.limits_arrays()[:3]
+        Q = np.stack([cols[j] for j in self.params.joints], 1)
+        qd = np.abs(np.diff(Q, axis=0)) / np.diff(cols["t"])[:, None]
+        bad = []
+        for i, j in enumerate(self.params.joints):
+            if Q[:, i].min() < lo[i] - 1e-9 or Q[:, i].max() > hi[i] + 1e-9:
+                bad.append(f"{j} leaves [{lo[i]:.3f}, {hi[i]:.3f}]: {Q[:, i].min():.3f} … {Q[:, i].max():.3f}")
+            if qd[:, i].max() > vel[i] * 1.001:
+                bad.append(f"{j} moves at {qd[:, i].max():.3f} rad/s, over its {vel[i]:g}")
+        return bad
+
     def place(self, size: tuple[float, float], **options: float) -> str:
         """A board this arm reaches everywhere with margin, as a profile excerpt (place.py)."""
         from .place import excerpt, place  # noqa: PLC0415 - only `ergoframe place` needs it
@@ -109,6 +138,7 @@ class BaxterBackend(ArmBackend):
 
     name = "baxter"
     Params = BaxterParams
+    alias_of = "arm"  # the conformance suite checks the backend it stands for
 
     def __init__(self, _where: str = "", **params: Any):
         deprecated("backend 'baxter' is deprecated: use backend 'arm' with the Baxter facts of robots/baxter.yaml "

@@ -40,6 +40,15 @@ class ArmSimBackend(Backend):
         return ArmPipeline(self.params)
 
     place = ArmBackend.place  # the same search: the simulated arm is the arm
+    conformance_limits = ArmBackend.conformance_limits
+
+    @classmethod
+    def conformance_params(cls, kind: str, params) -> dict | None:
+        """Backend-parameter overrides for the conformance suite: ``unreachable`` (a board far
+        out of reach), ``paced`` (streaming at the robot's pace, so a signal lands mid-stream)."""
+        if kind == "paced":
+            return {"realtime": True}
+        return ArmBackend.conformance_params(kind, params)
 
     def world_config(self, pen_width: float) -> WorldConfig:
         p = self.params
@@ -61,7 +70,7 @@ class ArmSimBackend(Backend):
             sim = Simulation(world, pipe, p, job, motion, camera_view(pipe, p.camera, motion.board))
             stop = StopRequest()
             with stop_on_signals(stop):
-                res = pipe.stream(motion, send=sim.send, stop=stop, realtime=p.gui)
+                res = pipe.stream(motion, send=sim.send, stop=stop, realtime=p.gui or p.realtime)
             if res.stopped:
                 raise StreamStopped(
                     f"stopped by {res.stopped} at t = {res.t[res.stop_tick]:.2f} s of the simulated stream; "
@@ -98,6 +107,7 @@ class BaxterSimBackend(ArmSimBackend):
 
     name = "baxter_sim"
     Params = BaxterSimParams
+    alias_of = "arm_sim"  # the conformance suite checks the backend it stands for
 
     def __init__(self, _where: str = "", **params: Any):
         deprecated("backend 'baxter_sim' is deprecated: use backend 'arm_sim' with the Baxter facts of "

@@ -34,6 +34,8 @@ class ArmSimParams(ArmParams):
 
     transport: None = Field(None, description="not used: the simulation receives the commands")
     gui: bool = Field(False, description="open PyBullet's window (needs a display) and stream in real time")
+    realtime: bool = Field(False, description="pace the simulation at the control rate, as a robot would, also "
+                           "without the window (to watch it live, or to stop it mid-stream)")
     physics_substeps: int = Field(3, ge=1, le=50, description="physics steps per control tick; "
                                   "physics rate = control_rate × substeps, at least 240 Hz")
     position_gain: float = Field(1.0, gt=0.0, le=1.0, description="PyBullet positionGain (1 tracks to ~0.1 mm)")
