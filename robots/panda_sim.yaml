@@ -28,16 +28,16 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.2, height: 0.25}
-pen: {width: 0.0003, speed: 0.15}
+pen: {width: 0.0003, speed: 0.2}
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 180
+  duration: 300
   dt: 0.01
   coefficients: 50
   sample: portrait
   contrast: auto
   seed: 0
 dynamics:
-  double_integrator: {max_acceleration: 2.0}
+  double_integrator: {max_acceleration: 3.0}
   single_integrator: {}

@@ -31,11 +31,11 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.064, height: 0.08}
-pen: {width: 0.00012, speed: 0.05}
+pen: {width: 0.00012, speed: 0.07}
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 180
+  duration: 300
   dt: 0.01
   coefficients: 50
   sample: portrait

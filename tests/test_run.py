@@ -257,11 +257,11 @@ def test_render_and_params():
 # -- backend flags -----------------------------------------------------------------------------
 def test_a_backend_declares_its_flags(run_cli, monkeypatch):
     import ergoframe.draw
-    from ergoframe_plugins.backends.arm_sim import BaxterSimBackend
+    from ergoframe_plugins.backends.arm_sim import ArmSimBackend
 
-    assert set(BaxterSimBackend.cli_params) <= set(BaxterSimBackend.Params.model_fields)
+    assert set(ArmSimBackend.cli_params) <= set(ArmSimBackend.Params.model_fields)
     code, out, _ = run_cli("draw", "--robot", "baxter_sim", "--help")
-    assert code == 0 and "--gui" in out and "--frames N" in out and "baxter_sim:" in out
+    assert code == 0 and "--gui" in out and "--frames N" in out and "arm_sim:" in out
     code, out, _ = run_cli("draw", "--help")
     assert code == 0 and "--gui" not in out and "--frames" not in out
 
