@@ -438,8 +438,9 @@ class Backend(Plugin):
 class Transport(Plugin):
     """Delivers a robot backend's joint commands (a file, a UDP socket, ROS).
 
-    The backend calls ``open(names, rate, run_dir)`` once, ``send(message)`` once per control
-    tick and ``close()`` at the end, also after a stop. A message is a dict: ``seq``, ``time``
+    The backend calls ``open(names, rate, run_dir)`` once, ``prepare(start)`` before the first
+    command, ``send(message)`` once per control tick (asking ``fault()`` before each) and
+    ``close()`` at the end, also after a stop. A message is a dict: ``seq``, ``time``
     (s from the start of the stream), ``mode`` ("position"), ``names``, ``positions`` (rad)
     and, where the wire carries them, ``velocities``, ``accelerations`` and ``phase``. Raise
     :class:`~ergoframe.errors.TransportError` when the wire fails.
@@ -457,6 +458,20 @@ class Transport(Plugin):
 
     def open(self, names: list[str], rate: float, run_dir: Any = None) -> None:
         self.names, self.rate = list(names), float(rate)
+
+    def prepare(self, start: list[float]) -> list[float] | None:
+        """Get the receiver ready before the first command; ``start``: the positions the stream
+        starts from. A robot is checked here (enabled, its state, where its joints are): raise
+        TransportError to refuse. Returns the positions the joints are at when the stream
+        must first move from there to ``start`` (the backend adds that move within its
+        limits); None (the default): the stream starts at ``start``."""
+        return None
+
+    def fault(self) -> str | None:
+        """Why the stream must stop, when the transport learns it between commands (its
+        middleware went away, the robot switched itself off). The backend asks before every
+        command and then stops as for a signal, still sending. None (the default): carry on."""
+        return None
 
     @abstractmethod
     def send(self, message: dict[str, Any]) -> None:

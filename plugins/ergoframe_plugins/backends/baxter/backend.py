@@ -10,11 +10,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ergoframe import registry
+from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
 
 from .params import BaxterParams
 from .pipeline import BaxterPipeline, motion_summary
-from .planning import PHASES, Motion
+from .planning import PHASES, Motion, _check_clearance, _joint_move
+from .timing import parametrize
 from .stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
 
 __all__ = ["BaxterBackend"]
@@ -52,15 +54,21 @@ class BaxterBackend(Backend):
         """Every command through the transport; StreamStopped (no run written) after a safe stop."""
         tr = self.transport
         names = pipe.joint_names
-        tr.open(names, self.params.control_rate, run_dir)
         stop = StopRequest()
 
         def send(k, tk, q, qd, qdd, phase):
+            fault = tr.fault()
+            if fault is not None and not stop.is_set():  # e.g. the middleware went away: brake, lift
+                stop.set(f"transport failure ({fault})")
             tr.send({"seq": k, "time": round(tk, 6), "mode": "position", "names": names,
                      "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist(),
                      "phase": PHASES[phase]})
 
+        tr.open(names, self.params.control_rate, run_dir)
         try:
+            current = tr.prepare(motion.segments[0].q[0].tolist())
+            if current is not None:  # the robot is elsewhere: move to the start posture first
+                _approach_from(pipe, motion, np.asarray(current, float))
             with stop_on_signals(stop):
                 res = pipe.stream(motion, send=send, stop=stop, realtime=tr.paced)
         finally:
@@ -92,6 +100,24 @@ class BaxterBackend(Backend):
             "phases": list(PHASES),
             "transport": self.transport.summary(),
         }
+
+
+def _approach_from(pipe: BaxterPipeline, motion: Motion, q0: np.ndarray) -> None:
+    """Put a joint-space move from ``q0`` (where the transport found the arm) to the motion's
+    start in front of the motion, timed within the limits and checked like the planned
+    approach (inside the position limits, the pen clear of the board)."""
+    lim, names = pipe.limits, pipe.joint_names
+    bad = [f"{names[j]} = {q0[j]:.3f} rad (limits [{lim.lower[j]:.3f}, {lim.upper[j]:.3f}])"
+           for j in range(len(q0)) if not lim.lower[j] <= q0[j] <= lim.upper[j]]
+    if bad:
+        raise PlanningError(f"the arm is outside its position limits, so no approach to the start posture is "
+                            f"planned: {', '.join(bad)}; move it inside them first")
+    Q, h = _joint_move(q0, motion.segments[0].q[0], lim, pipe.dt)
+    _check_clearance(pipe.arm, motion.board, Q, "approach from where the arm is", pipe.p.pen_lift)
+    seg = parametrize(Q, h, lim, pipe.dt, "approach")
+    motion.segments.insert(0, seg)
+    secs = motion.info.setdefault("phase_seconds", {})
+    secs["approach"] = secs.get("approach", 0.0) + (len(seg) - 1) * pipe.dt
 
 
 def _write_joints(run_dir, names: list[str], res: StreamResult) -> None:
