@@ -168,7 +168,7 @@ class RosTransport(Transport):
                                      "start posture, move it there within the limits first (false: refuse)")
         timeout: float = Field(5.0, gt=0, le=120, description="s to wait for /robot/state, /robot/joint_states, "
                                "the command topic's subscriber and the robot's enabling")
-        master_timeout: float = Field(2.0, gt=0, le=60, description="s the ROS master has to answer")
+        master_timeout: float = Field(1.0, gt=0, le=60, description="s the ROS master has to answer")
         watch_period: float = Field(0.5, gt=0, le=10, description="s between checks of the master while streaming")
 
     def __init__(self, _where: str = "", **params: Any):
@@ -303,7 +303,7 @@ class RosTransport(Transport):
         now = [float(js.position[list(js.name).index(n)]) for n in self.names]
         off = [a - b for a, b in zip(now, start)]
         j = max(range(len(off)), key=lambda i: abs(off[i]))
-        self.info = {"start_offset_rad": round(abs(off[j]), 6), "start_offset_joint": self.names[j]}
+        self.info.update(start_offset_rad=round(abs(off[j]), 6), start_offset_joint=self.names[j])
         approach = None
         if abs(off[j]) > p.start_tolerance:
             if not p.approach_start:
@@ -371,14 +371,27 @@ class RosTransport(Transport):
         while time.monotonic() < deadline and any(getattr(c, "_queue", None) for c in pub.impl.connections):
             time.sleep(0.005)
         time.sleep(0.05)  # the last batch taken off the queue is still being written
-        for x in (pub, getattr(self, "ratio_pub", None), getattr(self, "enable_pub", None), *getattr(self, "subs", ())):
-            if x is None:
-                continue
-            try:
-                x.unregister()
-            except Exception:  # noqa: BLE001 - the master may be gone; nothing left to undo
-                pass
         self.pub = None
+        if self._fault is not None or not self._answers():
+            # rospy unregisters from the master when it shuts down (at exit at the latest) over
+            # sockets without a timeout, so a hung master would hold the process for ever: shut
+            # rospy down now, in a thread we stop waiting for (exit then finds it shut down).
+            th = threading.Thread(target=self.ros["rospy"].signal_shutdown, args=("the ROS master is gone",),
+                                  daemon=True, name="rospy-shutdown")
+            th.start()
+            th.join(self.params.master_timeout)
+            return
+        for x in (pub, getattr(self, "ratio_pub", None), getattr(self, "enable_pub", None),
+                  *getattr(self, "subs", ())):
+            if x is not None:
+                x.unregister()
+
+    def _answers(self) -> bool:
+        try:
+            master_pid(self.master, self.params.master_timeout)
+            return True
+        except (OSError, xmlrpc.client.Error):
+            return False
 
     def summary(self):
         p = self.params
