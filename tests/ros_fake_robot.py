@@ -8,7 +8,7 @@ report the last command). Its message classes come from genpy's dynamic generato
 the .msg files given, a code path independent of the transport's.
 
 Prints ``ready`` when subscribed and ``received N`` at each count in --report. On SIGTERM or
-SIGINT it writes everything it received as JSON to --out and exits 0.
+SIGINT it writes everything it received as JSON to --out and exits 0 at once.
 
     /usr/bin/python3 ros_fake_robot.py --msg-dir DIR --out got.json [--state enabled|disabled|estop]
         [--start q0,…,q6] [--offset JOINT=RAD] [--side right] [--report 200,300]
@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -105,8 +107,9 @@ def main() -> int:
         tmp = a.out.with_suffix(".partial")
         tmp.write_text(json.dumps(got))
         tmp.replace(a.out)
-    return 0
+    sys.stdout.flush()
+    os._exit(0)  # not rospy's exit, which unregisters from a master that a test may have frozen
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    main()

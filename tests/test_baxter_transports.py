@@ -111,10 +111,21 @@ def test_file_transport_unwritable_path_is_a_transport_error(tmp_path):
         tr.open(["a"], 100.0)
 
 
+# The ros transport falls back on Debian's ROS packages; hiding that directory shows what a
+# machine without any ROS sees (only meaningful where this environment has no rospy itself).
+HIDE_DEBIAN_ROS = ("import sys, ergoframe_plugins.transports.ros as r; "
+                   "r.DEBIAN_DIST_PACKAGES = '/nonexistent'; ")
+
+
 @pytest.mark.skipif(HAS_ROS, reason="rospy is importable here; the unavailability path cannot be exercised")
 def test_ros_transport_without_ros_is_a_clear_error():
-    with pytest.raises(RosUnavailableError, match=r"^ROS is not available .*rospy.*choose transport 'file' or 'udp'"):
-        registry.load("transport", "ros")()
+    code = HIDE_DEBIAN_ROS + ("from ergoframe import registry\n"
+                              "try:\n    registry.load('transport', 'ros')()\n"
+                              "except r.RosUnavailableError as exc:\n    print(exc)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("ROS is not available ") and "rospy" in p.stdout
+    assert "choose transport 'file' or 'udp'" in p.stdout
 
 
 @pytest.mark.skipif(HAS_ROS, reason="rospy is importable here")
@@ -123,8 +134,9 @@ def test_ros_profile_fails_before_planning_with_one_line(tmp_path):
     prof["backend"]["params"]["transport"] = {"name": "ros"}
     path = tmp_path / "baxter_ros.yaml"
     path.write_text(yaml.safe_dump(prof))
-    p = subprocess.run([sys.executable, "-m", "ergoframe.cli", "draw", "--robot", str(path), "--duration", "2",
-                        "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    argv = ["draw", "--robot", str(path), "--duration", "2", "--out", str(tmp_path / "run")]
+    code = HIDE_DEBIAN_ROS + f"from ergoframe.cli import main; sys.exit(main({argv!r}))"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 1
     assert len(p.stderr.strip().splitlines()) == 1 and "ROS is not available" in p.stderr
     assert "Traceback" not in p.stderr and not (tmp_path / "run").exists()
