@@ -351,14 +351,14 @@ class RosTransport(Transport):
         J = self.ros["JointCommand"]
         msg = J(mode=J.POSITION_MODE if self.params.mode == "position" else J.RAW_POSITION_MODE,
                 command=message["positions"], names=message["names"])
+        if self.pub.get_num_connections() == 0:  # publishing would reach no one
+            raise TransportError(f"ros transport: nothing subscribes to {self.topic} any more: the robot's node "
+                                 "went away")
         try:
             self.pub.publish(msg)
         except Exception as exc:
             raise TransportError(f"ros transport: publishing on {self.topic} failed ({exc})") from None
         self.count += 1
-        if self.pub.get_num_connections() == 0:
-            raise TransportError(f"ros transport: nothing subscribes to {self.topic} any more: the robot's node "
-                                 "went away")
 
     def close(self) -> None:
         self._done.set()
