@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 import yaml
 
+from ergoframe_plugins.transports.ros import master_pid
+
 ROOT = Path(__file__).resolve().parents[1]
 FAKE_ROBOT = Path(__file__).with_name("ros_fake_robot.py")
 DEBIAN_PYTHON = "/usr/bin/python3"
@@ -72,9 +74,9 @@ class Master:
         deadline = time.monotonic() + 20
         while True:
             try:
-                xmlrpc.client.ServerProxy(self.uri).getPid("/test")
+                master_pid(self.uri, 1.0)
                 return
-            except OSError:
+            except (OSError, xmlrpc.client.Error):
                 if time.monotonic() > deadline or self.proc.poll() is not None:
                     self.stop()
                     raise RuntimeError(f"rosmaster did not come up on port {self.port}")

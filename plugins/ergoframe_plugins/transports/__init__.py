@@ -13,4 +13,4 @@ __all__ = ["Transport", "TransportError", "RosUnavailableError"]
 
 
 class RosUnavailableError(TransportError):
-    """The ros transport was chosen but rospy / baxter_core_msgs cannot be imported."""
+    """The ros transport was chosen but rospy, genpy or the ROS message packages cannot be imported."""
