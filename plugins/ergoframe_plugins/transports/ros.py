@@ -62,7 +62,8 @@ def _debian_ros_path() -> bool:
     found there; it is only done when Debian's Python has the same minor version as ours (the
     packages are built for it: ``/usr/lib/python3.<minor>`` exists); and Python loads an
     extension module only when its ABI tag (``cpython-311-x86_64-linux-gnu``) is ours, so a
-    binary built for another interpreter is never loaded. Only the ros transport does it, and
+    binary built for another interpreter is never loaded (the one rospy uses, netifaces, is
+    CPython 3.11's, whose ABI is the same across 3.11.x). Only the ros transport does it, and
     only when it is chosen.
     """
     d = DEBIAN_DIST_PACKAGES
