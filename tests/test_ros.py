@@ -220,9 +220,10 @@ def check_braked_and_lifted(got: dict, stop_tick: int) -> None:
     assert np.abs(v[-1]).max() < 0.01, "the arm ends at standstill"  # the last tick of an S-curve to rest
 
 
-def test_shipped_definitions_are_wire_compatible_with_baxter_core_msgs():
+def test_shipped_definitions_are_wire_compatible_with_baxter_core_msgs(monkeypatch):
     from ergoframe_plugins.transports import ros
 
+    monkeypatch.setattr(sys, "path", list(sys.path))  # later tests see the path they had
     ros._ros()  # finds Debian's rospy and genpy when this environment has none
     msgs = ros.baxter_messages()
     for name, md5 in BAXTER_MD5.items():
