@@ -232,6 +232,12 @@ def test_shipped_definitions_are_wire_compatible_with_baxter_core_msgs(monkeypat
     assert (J.POSITION_MODE, J.VELOCITY_MODE, J.TORQUE_MODE, J.RAW_POSITION_MODE) == (1, 2, 3, 4)
     assert J.__slots__ == ["mode", "command", "names"]
     assert J._slot_types == ["int32", "float64[]", "string[]"]
+    # The fallback for a ROS without sensor_msgs: the shipped JointState is Debian's on the wire.
+    from sensor_msgs.msg import JointState
+
+    shipped = ros.generate("sensor_msgs/JointState")
+    assert (shipped._type, shipped._md5sum) == (JointState._type, JointState._md5sum)
+    assert shipped.__slots__ == JointState.__slots__
 
 
 def test_stream_reaches_the_robot_whole_in_order_at_the_rate(shared_master, robots, tmp_path):
