@@ -64,8 +64,8 @@ class BaxterBackend(Backend):
                      "positions": q.tolist(), "velocities": qd.tolist(), "accelerations": qdd.tolist(),
                      "phase": PHASES[phase]})
 
-        tr.open(names, self.params.control_rate, run_dir)
         try:
+            tr.open(names, self.params.control_rate, run_dir)
             current = tr.prepare(motion.segments[0].q[0].tolist())
             if current is not None:  # the robot is elsewhere: move to the start posture first
                 _approach_from(pipe, motion, np.asarray(current, float))
