@@ -108,7 +108,12 @@ def main() -> int:
         tmp.write_text(json.dumps(got))
         tmp.replace(a.out)
     sys.stdout.flush()
-    os._exit(0)  # not rospy's exit, which unregisters from a master that a test may have frozen
+    # Unregister (so the next node on this master is not told about this one), but a test
+    # may have frozen the master: give it a second, then leave without rospy's exit hooks.
+    bye = threading.Thread(target=rospy.signal_shutdown, args=("done",), daemon=True)
+    bye.start()
+    bye.join(1.0)
+    os._exit(0)
 
 
 if __name__ == "__main__":

@@ -273,21 +273,31 @@ def test_stream_reaches_the_robot_whole_in_order_at_the_rate(shared_master, robo
     print(f"ros stream: {n} commands, median gap {np.median(gaps) * 1e3:.2f} ms, mean rate {rate:.2f} Hz")
 
 
+# The transport as the backend drives it, without the planning: open, prepare, then
+# ``sends`` commands at the start posture.
 PREPARE = """
 import json, sys
 from ergoframe import registry
 from ergoframe.errors import TransportError
 from ergoframe_plugins.backends.baxter import BaxterParams
 tr = registry.load("transport", "ros")(**json.loads(sys.argv[1]))
-tr.open({names!r}, 100.0)
+start = list(BaxterParams().start_posture)
 try:
-    tr.prepare(list(BaxterParams().start_posture))
+    tr.open({names!r}, 100.0)
+    tr.prepare(start)
+    for k in range(int(sys.argv[2])):
+        tr.send({{"seq": k, "time": k / 100, "mode": "position", "names": {names!r}, "positions": start}})
 except TransportError as exc:
     print(exc)
     sys.exit(1)
 finally:
     tr.close()
 """
+
+
+def prepare(master: Master, params: dict, sends: int = 0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", PREPARE.format(names=NAMES), json.dumps(params), str(sends)],
+                          env=master.env, capture_output=True, text=True, timeout=60)
 
 
 @pytest.mark.parametrize("state,args,params,expect", [
@@ -300,12 +310,28 @@ def test_robot_checks_refuse_before_anything_moves(shared_master, robots, tmp_pa
     names the cause, and not one command on the wire."""
     robot = Robot(shared_master, tmp_path, "--state", state, *args)
     robots.append(robot)
-    p = subprocess.run([sys.executable, "-c", PREPARE.format(names=NAMES), json.dumps(params)],
-                       env=shared_master.env, capture_output=True, text=True, timeout=60)
+    p = prepare(shared_master, params)
     got = robot.finish()
     assert p.returncode == 1, p.stderr
     assert p.stdout.startswith("ros transport: ") and expect in p.stdout and "nothing was sent" in p.stdout
     assert got["commands"] == [] and (got["enable"] == [] or state != "disabled")
+
+
+def test_no_robot_on_the_master_is_refused_in_time(shared_master):
+    t0 = time.monotonic()
+    p = prepare(shared_master, {"timeout": 0.5})
+    assert p.returncode == 1 and p.stdout.startswith("ros transport: no /robot/state") and "within 0.5 s" in p.stdout
+    assert time.monotonic() - t0 < 30
+
+
+def test_raw_mode_streams_raw_position_and_leaves_the_speed_ratio(shared_master, robots, tmp_path):
+    robot = Robot(shared_master, tmp_path, "--state", "enabled")
+    robots.append(robot)
+    p = prepare(shared_master, {"mode": "raw"}, sends=5)
+    got = robot.finish()
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert [c[1] for c in got["commands"]] == [4] * 5  # RAW_POSITION_MODE, all five delivered
+    assert got["speed_ratio"] == []
 
 
 @pytest.mark.parametrize("kind", ["nothing listening", "silent"])
