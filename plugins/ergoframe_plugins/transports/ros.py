@@ -23,7 +23,8 @@ It follows the Baxter SDK 1.2 interface (baxter_interface 1.2: ``Limb``, ``Robot
 
 rospy, genpy, std_msgs and sensor_msgs come from the environment, or from Debian's packages
 (``apt-get install ros-core python3-rospy python3-genpy python3-sensor-msgs``), see
-:func:`_debian_ros_path`.
+:func:`_debian_ros_path`; without sensor_msgs, JointState is generated from
+``msg/sensor_msgs/JointState.msg`` too.
 """
 from __future__ import annotations
 
