@@ -1,12 +1,15 @@
 """Speed of the arm backends for every arm profile (issue 14): IK of 6000 points ≤ 0.2 s,
 Ruckig at 1 kHz ≤ 0.6 s per 60 s of motion, and each arm's default simulated drawing
-(`ergoframe draw --robot PROFILE`, the whole command) ≤ 30 s wall. Prints medians.
+(`ergoframe draw --robot PROFILE`, the whole command) ≤ 30 s wall. Prints medians of wall
+time and, in brackets, of CPU time: on a machine shared with other work the CPU time is
+what the wall time would be on an idle one (the work is single-threaded).
 
     python benchmarks/arms.py [--runs 3] [--whole 1] [--robots panda_sim,ur5_sim,...]
 """
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -42,34 +45,40 @@ def main() -> None:
         P = board.points(xy)
         start = pipe.start
         Q0 = pipe.arm.solve_path(P[:10], board.axis, start)  # compile and settle once
-        ik = []
+        ik, ik_cpu = [], []
         for _ in range(a.runs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             Q = pipe.arm.solve_path(P, board.axis, start)
             ik.append(time.perf_counter() - t0)
+            ik_cpu.append(time.process_time() - c0)
         Pf, _ = pipe.arm.fk_many(Q)
         del Q0
         fast = ArmPipeline(params.model_copy(update={"control_rate": 1000.0}))
         motion = fast.solve(t, xy, size)
-        st = []
+        st, st_cpu = [], []
         for _ in range(a.runs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = fast.stream(motion)
             st.append(time.perf_counter() - t0)
+            st_cpu.append(time.process_time() - c0)
         per60 = statistics.median(st) * 60000 / len(res.t)
+        per60_cpu = statistics.median(st_cpu) * 60000 / len(res.t)
         line = (f"{robot} ({len(params.joints)} joints): IK {len(P)} points median {statistics.median(ik):.3f} s "
-                f"[≤ 0.2], residual max {np.linalg.norm(Pf - P, axis=1).max() * 1e3:.4f} mm; Ruckig 1 kHz "
-                f"{per60:.3f} s per 60 s of motion [≤ 0.6] ({res.t[-1]:.0f} s streamed, time_scale "
+                f"(cpu {statistics.median(ik_cpu):.3f}) [≤ 0.2], residual max {np.linalg.norm(Pf - P, axis=1).max() * 1e3:.4f} mm; Ruckig 1 kHz "
+                f"{per60:.3f} s (cpu {per60_cpu:.3f}) per 60 s of motion [≤ 0.6] ({res.t[-1]:.0f} s streamed, time_scale "
                 f"{motion.info['time_scale']:.2f})")
         if a.whole:
-            walls = []
+            walls, cpus = [], []
             for _ in range(a.whole):
                 with tempfile.TemporaryDirectory() as d:
-                    t0 = time.perf_counter()
+                    t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
                     subprocess.run([sys.executable, "-m", "ergoframe", "draw", "--robot", robot, "--quiet",
                                     "--out", str(Path(d) / "run")], check=True, capture_output=True)
+                    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                     walls.append(time.perf_counter() - t0)
-            line += f"; default drawing {statistics.median(walls):.1f} s wall [≤ 30]"
+                    cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+            line += (f"; default drawing {statistics.median(walls):.1f} s wall (cpu {statistics.median(cpus):.1f}) "
+                     "[≤ 30]")
         print(line, flush=True)
 
 

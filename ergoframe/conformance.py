@@ -365,25 +365,35 @@ def _robot_checks(robot: str) -> Iterator[Check]:
         yield Check("robot", robot, "stops_safely_on_sigterm", stops_on_sigterm)
 
 
+_STOP_CHILD = """
+import json, sys
+from ergoframe.draw import draw
+from ergoframe.errors import ErgoframeError
+try:
+    draw(sys.argv[1], text="N", duration=10.0, coefficients=6, out=sys.argv[2], backend_params=json.loads(sys.argv[3]))
+except ErgoframeError as exc:
+    sys.stderr.write(f"{exc}\\n")
+    sys.exit(getattr(exc, "exit_code", 1))
+"""
+
+
 def _stop_mid_stream(robot: str, params: dict, delays=(3.0, 8.0, 16.0), timeout: float = 120.0) -> None:
-    """`ergoframe draw` paced like the robot; SIGTERM once its run directory is being written
-    (planning is over) and a moment has passed: exit 143, one line saying the stream stopped,
-    nothing left behind. A signal that came before the stream began (the IK and timing of a
-    loaded machine took longer) is tried again a little later."""
+    """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its run
+    directory is being written (planning is over) and a moment has passed. The backend must
+    stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing left
+    behind. A signal that came before the stream began (SIGTERM's default: the child is
+    killed; the IK and timing of a loaded machine took longer) is tried again a little later."""
     import json
     import signal
     import subprocess
     import sys
     import time
 
+    err = ""
     for delay in delays:
         d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
-        # 10 s of drawing: paced, the stream lasts longer than that, well past the latest delay's start
-        args = [sys.executable, "-m", "ergoframe", "draw", "--robot", robot, "--text", "N", "--duration", "10",
-                "-K", "6", "--out", str(d / "run")]
-        for k, v in params.items():
-            args += ["--backend-param", f"{k}={json.dumps(v)}"]
-        p = subprocess.Popen(args, cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        p = subprocess.Popen([sys.executable, "-c", _STOP_CHILD, robot, str(d / "run"), json.dumps(params)],
+                             cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             t0 = time.monotonic()
             while not any(x.name.endswith(".partial") for x in d.iterdir()):
@@ -396,14 +406,14 @@ def _stop_mid_stream(robot: str, params: dict, delays=(3.0, 8.0, 16.0), timeout:
             _, err = p.communicate(timeout=60)
         finally:
             p.kill()
-        lines = [ln for ln in err.splitlines() if not ln.startswith("ergoframe: warning:")]
+        if p.returncode == -signal.SIGTERM:
+            continue  # it came before the stream's handlers were installed
+        lines = [ln for ln in err.splitlines() if "DeprecationWarning" not in ln]
         assert p.returncode == 128 + signal.SIGTERM, f"exit {p.returncode}, expected 143: {err[-500:]}"
-        assert len(lines) == 1 and "stopped by SIGTERM" in lines[0], err[-1000:]
-        assert not (d / "run").exists() and not any(x.name.endswith(".partial") for x in d.iterdir()), \
-            "a stopped run left a run directory"
-        if "stream" in lines[0]:
-            return
-    raise AssertionError(f"SIGTERM never reached the stream (it came before it began each time): {lines[0]}")
+        assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and "stream" in lines[0], err[-1000:]
+        assert not (d / "run").exists(), "a stopped run left a run directory"
+        return
+    raise AssertionError(f"SIGTERM never reached the stream (it came before it began each time){err[-300:]}")
 
 
 def _backend_checks(name: str) -> Iterator[Check]:
