@@ -377,7 +377,7 @@ except ErgoframeError as exc:
 """
 
 
-def _stop_mid_stream(robot: str, params: dict, delays=(3.0, 8.0, 16.0), timeout: float = 120.0) -> None:
+def _stop_mid_stream(robot: str, params: dict, delays=(2.5, 6.0, 12.0), timeout: float = 120.0) -> None:
     """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its run
     directory is being written (planning is over) and a moment has passed. The backend must
     stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing left

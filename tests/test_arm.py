@@ -192,3 +192,20 @@ def test_place_prints_a_reachable_board_and_refuses_when_there_is_none(tmp_path)
     # demanded with margins no arm has: refused in one line.
     code, _, err = cli("place", "--robot", "so101_sim", "--margin", "0.45")
     assert code == 1 and len(err.strip().splitlines()) == 1 and "no board" in err, err
+
+
+def test_the_old_baxter_backend_names_still_draw_with_one_deprecation_line(tmp_path):
+    """A profile written for the release before: backend `baxter` with `arm` and `pen_length`."""
+    prof = {"name": "old_baxter", "backend": {"name": "baxter", "params": {
+        "arm": "right", "pen_length": 0.12, "board": {"center": [0.82, -0.70, 0.25], "normal": [-1, 0, 0], "up": [0, 0, 1]},
+        "start_posture": [-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17]}},
+        "canvas": {"width": 0.4, "height": 0.3}, "pen": {"width": 0.003, "speed": 0.2}}
+    path = tmp_path / "old_baxter.yaml"
+    path.write_text(yaml.safe_dump(prof))
+    code, _, err = cli("draw", "--robot", str(path), "--text", "N", "--duration", "2", "-K", "4", "--quiet",
+                       "--out", str(tmp_path / "r"))
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if "deprecated" in ln]
+    assert len(warn) == 1 and "backend 'baxter'" in warn[0] and "'arm'" in warn[0], err
+    summary = yaml.safe_load((tmp_path / "r" / "summary.json").read_text())
+    assert summary["joints"][0] == "right_s0" and summary["backend"] == "baxter"

@@ -234,7 +234,13 @@ def chain(urdf: str, base_frame: str | None, tip_frame: str, joints: tuple[str, 
         raise ChainError(f"joints must be listed from the base to the tip: {', '.join(order)}")
     if not 5 <= len(joints) <= 7:
         raise ChainError(f"the pen task needs 5 to 7 moving joints, got {len(joints)} ({', '.join(joints)})")
-    return Chain(path, share, base, tip_frame, tuple(joints))
+    ch = Chain(path, share, base, tip_frame, tuple(joints))
+    try:
+        _reduced(ch)
+    except ValueError as exc:  # e.g. a joint and a link of the same name (so100's "gripper")
+        raise ChainError(f"Pinocchio cannot hold the other joints of {path.name} fixed: "
+                         f"{str(exc).strip().splitlines()[0]}") from None
+    return ch
 
 
 def urdf_limits(ch: Chain) -> dict[str, np.ndarray]:
