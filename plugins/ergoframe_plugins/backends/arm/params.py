@@ -81,7 +81,7 @@ class ArmParams(BaseModel):
     joints: list[str] = Field(description="the 5 to 7 moving joints, base to tip; every other joint is held "
                               "at its neutral position")
     pen_mount: PenMount = Field(default_factory=PenMount)
-    board: BoardParams = Field(default_factory=BoardParams)
+    board: BoardParams = Field(description="the board pose in the base frame (ergoframe place suggests one)")
     pen_lift: float = Field(0.03, gt=0, le=0.3, description="pen-up height above the board, m")
     # Not `pen_speed`: that is the drawing speed (docs/glossary.md); this is the pen's straight
     # moves to and off the board.
