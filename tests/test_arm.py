@@ -64,7 +64,7 @@ def arm_run(request, tmp_path_factory):
 
     ArmSimBackend.execute = execute
     try:
-        draw(request.param, text="N", duration=6, coefficients=6, out=out)
+        draw(request.param, text="N", duration=3, coefficients=6, out=out)
     finally:
         ArmSimBackend.execute = original
     return request.param, out, seen["plan"]
