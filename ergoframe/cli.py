@@ -82,6 +82,12 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
     d.add_argument("--backend-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the profile's backend.params (YAML value), repeatable")
+    d.add_argument("--pens", metavar="cmyk|cmy|profile|COLOUR,…",
+                   help="draw a colour picture with several pens, one layer each: a palette, the profile's "
+                   "pens: list, or colours (#rrggbb or CSS names) separated by commas (see docs/plotter.md)")
+    d.add_argument("--separation", choices=("gcr", "naive"), default="gcr",
+                   help="with --pens: how the picture is split among them (gcr: each pen takes what the darker "
+                   "ones left; naive: each pen on its own)")
     if backend is not None:
         _add_backend_flags(d, backend)
     d.add_argument("--out", metavar="DIR", help="run directory (default ergoframe-runs/<time>-…)")
@@ -250,7 +256,7 @@ def cmd_draw(a) -> int:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
                    contrast=a.contrast, seed=a.seed, fit=a.fit, backend_params=_backend_params(a), out=a.out,
-                   overwrite=a.overwrite, progress=update)
+                   overwrite=a.overwrite, progress=update, pens=a.pens, separation=a.separation)
     finally:
         if bar is not None:
             bar.close()

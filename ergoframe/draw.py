@@ -100,13 +100,15 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
          fit=None, backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
-         progress: Callable[[float], None] | None = None) -> Result:
+         progress: Callable[[float], None] | None = None, pens=None, separation: str = "gcr") -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went.
 
     ``fit``: how the image fits the canvas, ``contain``, ``cover`` or ``crop:x0,y0,x1,y1``
     (ergoframe.target.parse_fit; default the profile's ``draw.fit``).
     ``out`` is the run directory (default: a new one under ``ergoframe-runs/``); an earlier
     run there is replaced only with ``overwrite``, and a directory holding anything else never.
+    ``pens`` (``cmyk``, ``profile``, ``black,red``, …): draw a colour picture with several pens,
+    split by ``separation`` (ergoframe.pens).
     """
     if out is not None:
         RunDir.check(out, overwrite)  # before planning, not after it
@@ -118,6 +120,12 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                          controller=controller, dynamics=dynamics, seed=seed, fit=fit)
     if dynamics is None:
         s = _fit_dynamics(profile, s)
+    if pens is not None:  # one plan per pen on this canvas, then the same backend and contract
+        from .pens import draw_pens
+
+        return draw_pens(profile, s, pens=pens, separation=separation, image=image, text=text, sample=sample,
+                         contrast=contrast, backend_params=backend_params, out=out, overwrite=overwrite,
+                         progress=progress)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit)
 

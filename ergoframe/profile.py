@@ -97,6 +97,25 @@ class Pen(_Strict):
                                      "given to every plugin parameter named pen_speed", None)
 
 
+class PenSpec(_Strict):
+    """One pen of a palette (``pens:``, for ``ergoframe draw --pens profile``; ergoframe.pens)."""
+
+    name: str = Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9][A-Za-z0-9 _.-]*$",
+                      description="what the pen is called (layer names, the pen-change prompt)")
+    color: str = Field(description="its ink: #rrggbb or a CSS colour name")
+    width: Optional[float] = _ranged(*PEN_WIDTH_RANGE, "its line width, metres; default pen.width", None)
+
+    @field_validator("color")
+    @classmethod
+    def _color(cls, value: str) -> str:
+        from matplotlib.colors import to_hex  # CSS names and hex forms, as plotter tools take them
+
+        try:
+            return to_hex(value, keep_alpha=False)
+        except ValueError:
+            raise PydanticCustomError("color", "is not a colour: give #rrggbb or a CSS name such as cyan") from None
+
+
 class DrawDefaults(_Strict):
     """Defaults for ``ergoframe draw``; every one can be overridden on the command line."""
 
@@ -153,6 +172,8 @@ class Profile(_Strict):
     # Parameters per plugin name, used when that controller / dynamics model is chosen.
     controllers: dict[str, dict[str, Any]] = Field(default_factory=dict)
     dynamics: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    # A palette for drawing one picture with several pens (ergoframe.pens), in drawing order.
+    pens: list[PenSpec] = Field(default_factory=list, max_length=16)
     source: Optional[str] = Field(None, exclude=True)
 
     @model_validator(mode="after")

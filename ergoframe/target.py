@@ -128,9 +128,9 @@ def _quiet_opencv():
         logging.setLogLevel(old)
 
 
-def load_image(path: str | Path) -> np.ndarray:
+def load_image(path: str | Path, colour: bool = False) -> np.ndarray:
     """A grey image in [0, 1] (float, row 0 at the top), upright (EXIF orientation applied);
-    alpha is composited on white."""
+    alpha is composited on white. ``colour``: H × W × 3 RGB instead (grey files repeated)."""
     path = Path(path)
     w, h, fmt, orientation = check_image_file(path)
     _check_complete(path, w, h, fmt)
@@ -140,7 +140,8 @@ def load_image(path: str | Path) -> np.ndarray:
         try:
             if w * h > MAX_FULL_PIXELS:
                 # Let the decoder shrink the image (JPEG decodes at the reduced scale directly).
-                img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
+                flag = cv2.IMREAD_REDUCED_COLOR_8 if colour else cv2.IMREAD_REDUCED_GRAYSCALE_8
+                img = cv2.imread(str(path), flag | cv2.IMREAD_IGNORE_ORIENTATION)
             else:
                 img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         except cv2.error as exc:
@@ -153,7 +154,12 @@ def load_image(path: str | Path) -> np.ndarray:
         if g.shape[2] == 4:
             a = g[..., 3:4]
             g = g[..., :3] * a + (1.0 - a)
-        g = cv2.cvtColor(g[..., :3], cv2.COLOR_BGR2GRAY) if g.shape[2] >= 3 else g[..., 0]
+        if colour and g.shape[2] >= 3:
+            g = np.ascontiguousarray(g[..., 2::-1])  # OpenCV's BGR → RGB
+        else:
+            g = cv2.cvtColor(g[..., :3], cv2.COLOR_BGR2GRAY) if g.shape[2] >= 3 else g[..., 0]
+    if colour and g.ndim == 2:
+        g = np.repeat(g[..., None], 3, axis=2)
     g = np.clip(np.nan_to_num(g, nan=1.0), 0.0, 1.0)
     if orientation != 1:
         g = np.ascontiguousarray(_ORIENT[orientation](g))

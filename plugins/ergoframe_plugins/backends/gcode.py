@@ -8,6 +8,12 @@ G1 moves, one pen-up. All lengths are in the machine's ``units``, feeds in units
 dwell times in the firmware's own unit (GRBL/LinuxCNC ``G4 P`` seconds, Marlin milliseconds).
 
 Paper frame: as a person looking at the sheet sees it, u right, v up, from its bottom-left.
+
+Several pens (``plan.info['pens']``, ergoframe.pens): each pen's strokes in turn; before every
+pen after the first, the pen is lifted and ``pen_change`` is sent, M0 by default — a program
+pause in GRBL (resume with cycle start, ``~``) and in Marlin (resume from the LCD or with M108;
+``M0 <message>`` shows the message on the LCD). Marlin's M600 is not used: it is a filament
+change, which moves the extruder, not a pen holder. The SVG has one Inkscape layer per pen.
 """
 from __future__ import annotations
 
@@ -19,6 +25,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInf
 from ergoframe import __version__
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Backend, Execution
+
+from ergoframe.pens import pen_ranges
 
 from .plotter_svg import svg_document
 from .polyline import move_time, polyline_time, simplify, strokes
@@ -73,6 +81,9 @@ class Params(BaseModel):
     pen_move_seconds: float = Field(0.0, ge=0, description="pen motion outside the dwell (Z pens), s")
     header: list[Line] = Field(default_factory=list, description="after G21/G20 and G90")
     footer: list[Line] = Field(default_factory=list, description="after the last pen-up")
+    pen_change: list[Line] = Field(default_factory=lambda: ["M0"], min_length=1,
+                                   description="sent (pen up) before each pen after the first; {index}, "
+                                               "{name}, {color} are the next pen's")
     comment: Literal[";", "()"] = Field(";", description="comment syntax the firmware accepts")
     max_deviation: float = Field(0.1, ge=0, description="simplification tolerance, units")
     join_gap: float = Field(0.0, ge=0, description="strokes closer than this are drawn without a lift")
@@ -103,6 +114,17 @@ class Params(BaseModel):
         for line in v:
             if len(line) > limit:
                 raise ValueError(f"line {line[:20]!r}... is {len(line)} characters, more than max_line {limit}")
+        return v
+
+    @field_validator("pen_change")
+    @classmethod
+    def _placeholders(cls, v: list[str]) -> list[str]:
+        for line in v:
+            try:
+                line.format(index=1, name="pen", color="#000000")
+            except (KeyError, IndexError, ValueError) as exc:
+                raise ValueError(f"line {line[:20]!r}: {exc!s} is not a placeholder; use {{index}}, {{name}} "
+                                 "or {color}") from None
         return v
 
     @property
@@ -163,18 +185,20 @@ class GcodeBackend(Backend):
 
     name = "gcode"
     Params = Params
+    pen_changes = True  # draws plans of several pens (ergoframe.pens)
 
     def execute(self, plan, job, run_dir) -> Execution:
         p: Params = self.params
         size = job.size
         A, to_paper = machine_transform(p, size)
-        polys, before = self._toolpath(plan, size, A)
+        pens = self._pens(plan, job)
+        polys, owner, before = self._toolpath(plan, size, A, pens)
         stats = self._estimate(polys)
-        lines = self._program(polys, job, stats)
+        lines = self._program(polys, owner, pens, job, stats)
         stats["lines"] = len(lines)
         run_dir.write_bytes("drawing.gcode", ("\n".join(lines) + "\n").encode("ascii"))
-        run_dir.write_bytes("drawing.svg", self._svg(polys, A, to_paper, job))
-        summary = self._summary(polys, stats, before, A, to_paper, size)
+        run_dir.write_bytes("drawing.svg", self._svg(polys, owner, pens, A, to_paper, job))
+        summary = self._summary(polys, owner, pens, stats, before, A, to_paper, size)
         return Execution(t=plan.t, xy=plan.pen, pen_down=plan.pen_down, summary=summary,
                          seconds=stats["plot_seconds"])
 
@@ -187,50 +211,78 @@ class GcodeBackend(Backend):
         polys = [self._dedupe(np.round(q[simplify(q, p.max_deviation)], p.decimals)) for q in polys]
         return self._estimate(polys)["plot_seconds"]
 
-    def _toolpath(self, plan, size, A: np.ndarray) -> tuple[list[np.ndarray], int]:
-        """The strokes in machine units, simplified and rounded as the machine gets them; and
-        how many points they had before simplification."""
+    @staticmethod
+    def _pens(plan, job) -> list[dict[str, Any]]:
+        """The plan's pens with their sample ranges; one black pen of the profile's width when
+        the plan has none."""
+        try:
+            pens = pen_ranges(plan.info, len(plan.t))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise PlanningError(f"gcode: {exc}") from None
+        return pens or [{"name": "ergoframe", "color": "#000000", "width": job.pen_width,
+                         "first": 0, "stop": len(plan.t)}]
+
+    def _toolpath(self, plan, size, A: np.ndarray, pens) -> tuple[list[np.ndarray], list[int], int]:
+        """The strokes in machine units, simplified and rounded as the machine gets them; the
+        pen each belongs to; and how many points they had before simplification."""
         p: Params = self.params
         pen = np.asarray(plan.pen, dtype=float)
         pen = self._inside(pen, size, plan.t)
         pts = _apply(A, pen)
-        runs = strokes(plan.pen_down, len(pts))
-        polys = self._join([pts[a:b] for a, b in runs])
+        down = None if plan.pen_down is None else np.asarray(plan.pen_down, bool)
+        polys, owner = [], []
+        for i, r in enumerate(pens):  # strokes are joined only within one pen
+            a0, b0 = r["first"], r["stop"]
+            runs = strokes(None if down is None else down[a0:b0], b0 - a0)
+            mine = self._join([pts[a0 + a : a0 + b] for a, b in runs])
+            polys += mine
+            owner += [i] * len(mine)
         before = sum(len(q) for q in polys)
         polys = [q[simplify(q, p.max_deviation)] for q in polys]
         # What the machine gets is what is estimated and drawn in the SVG: rounded vertices.
         polys = [self._dedupe(np.round(q, p.decimals)) for q in polys]
-        return polys, int(before)
+        return polys, owner, int(before)
 
-    def _svg(self, polys: list[np.ndarray], A: np.ndarray, to_paper: np.ndarray, job) -> bytes:
+    def _svg(self, polys: list[np.ndarray], owner: list[int], pens, A: np.ndarray, to_paper: np.ndarray,
+             job) -> bytes:
         p: Params = self.params
         unit_mm = MM_PER_UNIT[p.units]
         machine_to_paper = to_paper @ np.linalg.inv(A)
         W, H = p.paper
-        svg_paths = []
-        for q in polys:
+        layers = [(r["name"], r["color"], float(r["width"]) * 1000.0, []) for r in pens]
+        for q, i in zip(polys, owner):
             uv = _apply(machine_to_paper, q) * unit_mm
-            svg_paths.append(np.column_stack([uv[:, 0], H * unit_mm - uv[:, 1]]))
+            layers[i][3].append(np.column_stack([uv[:, 0], H * unit_mm - uv[:, 1]]))
         title = f"ergoframe {__version__}: {job.target.source} on {job.profile.name}"
-        return svg_document(svg_paths, (W * unit_mm, H * unit_mm), job.pen_width * 1000.0, title,
-                            decimals=max(3, p.decimals))
+        return svg_document(layers, (W * unit_mm, H * unit_mm), title, decimals=max(3, p.decimals))
 
-    def _summary(self, polys: list[np.ndarray], stats: dict, before: int, A: np.ndarray,
-                 to_paper: np.ndarray, size) -> dict[str, Any]:
+    def _summary(self, polys: list[np.ndarray], owner: list[int], pens, stats: dict, before: int,
+                 A: np.ndarray, to_paper: np.ndarray, size) -> dict[str, Any]:
         p: Params = self.params
         unit_mm = MM_PER_UNIT[p.units]
         scale_mm = to_paper[0, 0] * unit_mm / 1000.0  # paper mm per canvas mm
+        per_pen = []
+        for i, r in enumerate(pens):
+            mine = [q for q, o in zip(polys, owner) if o == i]
+            length = sum(float(np.hypot(*np.diff(q, axis=0).T).sum()) for q in mine)
+            per_pen.append({"name": r["name"], "color": r["color"], "strokes": len(mine),
+                            "path_mm": length * unit_mm})
+        # canvas metres → paper millimetres (u right, v up from the sheet's bottom-left)
+        canvas_to_paper_mm = to_paper * np.array([[unit_mm], [unit_mm], [1.0]])
         return {
             "plot_seconds": stats["plot_seconds"],
             "path_mm": stats["path"] * unit_mm,
             "travel_mm": stats["travel"] * unit_mm,
             "strokes": len(polys),
             "pen_lifts": max(0, len(polys) - 1),
+            "pen_changes": max(0, len(set(owner)) - 1),
             "gcode_lines": stats["lines"],
             "points_before": before,
             "points_after": int(sum(len(q) for q in polys)),
             "canvas_to_machine": np.round(A, 9).tolist(),  # 999.9999999999999 → 1000
             "machine_units": p.units,
+            "paper_mm": [p.paper[0] * unit_mm, p.paper[1] * unit_mm],
+            "canvas_to_paper_mm": np.round(canvas_to_paper_mm, 9).tolist(),
             "gcode": {
                 "dialect": p.dialect,
                 "files": ["drawing.gcode", "drawing.svg"],
@@ -242,6 +294,8 @@ class GcodeBackend(Backend):
                 "draw_seconds": stats["draw_seconds"],
                 "travel_seconds": stats["travel_seconds"],
                 "pen_seconds": stats["pen_seconds"],
+                "pens": per_pen,
+                "pen_change": p.pen_change,
                 "estimate": "look-ahead trapezoids with GRBL junction deviation; starts at X0 Y0",
             },
         }
@@ -280,7 +334,7 @@ class GcodeBackend(Backend):
 
     def _estimate(self, polys: list[np.ndarray]) -> dict[str, float]:
         """Seconds of drawing, travel and pen moves (and lengths, machine units) for the strokes,
-        from the machine origin."""
+        from the machine origin (a pen change's pause, a person's time, is not counted)."""
         p = self.params
         dwell_s = 1.0 if p.dwell_unit == "s" else 1e-3
         draw_v, travel_v = p.draw_feed / 60.0, p.travel_feed / 60.0
@@ -300,7 +354,7 @@ class GcodeBackend(Backend):
         return dict(plot_seconds=total, draw_seconds=draw_s, travel_seconds=travel_s, pen_seconds=pen_s,
                     path=path, travel=travel)
 
-    def _program(self, polys: list[np.ndarray], job, stats: dict[str, float]) -> list[str]:
+    def _program(self, polys: list[np.ndarray], owner: list[int], pens, job, stats: dict[str, float]) -> list[str]:
         """The G-code lines; the estimate (``stats``) goes into the header comment."""
         p = self.params
         path, total = stats["path"], stats["plot_seconds"]
@@ -314,7 +368,15 @@ class GcodeBackend(Backend):
         w.lines += ["G21" if p.units == "mm" else "G20", "G90", *p.header]
         w.pen(p.pen_up, p.pen_up_dwell)  # lift before the first travel
         travel_f, draw_f = n(p.travel_feed, 1), n(p.draw_feed, 1)
-        for q in polys:
+        current = None
+        for q, i in zip(polys, owner):
+            if len(pens) > 1 and i != current:
+                r = pens[i]
+                w.comment(f"pen {i + 1} of {len(pens)}: {r['name']} {r['color']}, "
+                          f"{float(r['width']) * 1000:g} mm")
+                if current is not None:  # the first pen is in the holder when the file starts; pen is up
+                    w.lines += [c.format(index=i + 1, name=r["name"], color=r["color"]) for c in p.pen_change]
+                current = i
             # F on every travel and on the first draw move: Marlin runs G0 at the modal feed,
             # and a pen command (G1 Z… F…) may have changed it.
             w.lines.append(f"G0 X{n(q[0, 0])} Y{n(q[0, 1])} F{travel_f}")
