@@ -302,6 +302,41 @@ def test_pen_column_gives_strokes_with_lifts(tmp_path):
         assert joined.execute(plan, _job(prof, (Lx, Ly)), run).summary["pen_lifts"] == 0
 
 
+def test_pens_are_drawn_in_turn_with_the_dialects_pause_and_never_joined(tmp_path):
+    """Two pens in plan_info (as ergoframe.pens writes it): each pen's strokes, then the
+    profile's pen_change (placeholders filled) with the pen up; join_gap never joins two pens."""
+    prof = load_profile("marlin_plotter")
+    a = np.linspace([0.02, 0.02], [0.08, 0.02], 10)
+    b = np.linspace([0.08, 0.02], [0.08, 0.09], 10)  # starts where the first pen stopped
+    xy = np.vstack([a, b])
+    down = np.ones(len(xy), bool)
+    down[len(a)] = False
+    info = {"pens": [{"name": "black", "color": "#000000", "width": 4e-4, "first": 0, "stop": len(a)},
+                     {"name": "red", "color": "#ff0000", "width": 8e-4, "first": len(a), "stop": len(xy)}]}
+    plan = Plan(t=np.arange(len(xy)) * 0.01, x=xy, u=np.zeros_like(xy), pen=xy, pen_down=down, info=info)
+    params = dict(prof.backend.params, join_gap=500, pen_change=["; load pen {index}: {name} {color}", "M0"])
+    backend = GcodeBackend(**params)
+    with RunDir(tmp_path / "run") as run:
+        s = backend.execute(plan, _job(prof, prof.size), run).summary
+    lines = (tmp_path / "run" / "drawing.gcode").read_text().splitlines()
+    i = lines.index("; load pen 2: red #ff0000")
+    assert lines[i + 1] == "M0" and lines.count("M0") == 1 and s["pen_changes"] == 1
+    last_pen = [ln for ln in lines[:i] if ln in params["pen_up"] + params["pen_down"]][-1]
+    assert last_pen in params["pen_up"]
+    assert s["strokes"] == 2 and s["pen_lifts"] == 1  # not joined across the pens despite join_gap
+    assert [(p["name"], p["strokes"]) for p in s["gcode"]["pens"]] == [("black", 1), ("red", 1)]
+    # the red pen's first sample is its travel target (pen up): 8 of its 9 segments are drawn
+    assert [p["path_mm"] for p in s["gcode"]["pens"]] == pytest.approx([60.0, 70.0 * 8 / 9], abs=1e-3)
+    prog = run_gcode("\n".join(lines), backend.params)
+    check_program(prog, backend.params, SHIPPED["marlin_plotter"]["box"], s)
+    assert len(prog.strokes()) == 2
+    layers = svgpathtools.Document(str(tmp_path / "run" / "drawing.svg")).tree.getroot()
+    ink = "{http://www.inkscape.org/namespaces/inkscape}"
+    got = [(g.get(f"{ink}label"), g.get("stroke"), g.get("stroke-width"))
+           for g in layers.iter("{http://www.w3.org/2000/svg}g") if g.get(f"{ink}groupmode") == "layer"]
+    assert got == [("1 black", "#000000", "0.4"), ("2 red", "#ff0000", "0.8")]
+
+
 def test_inch_machine_with_paren_comments_and_y_down(tmp_path):
     """Letter paper in inches, homed at the top-left with +Y down the sheet, LinuxCNC-style
     parenthesis comments: the same invariants hold in its own units."""
@@ -393,6 +428,7 @@ def test_time_estimate_matches_trapezoids():
     ({"pen_down": ["M3 S90\nG0 X0"]}, r"backend\.params\.pen_down\.0.*one line"),
     ({"header": ["G0 X1 " * 20]}, r"backend\.params\.header.*more than max_line 80"),
     ({"pen_up": []}, r"backend\.params\.pen_up.*at least 1"),
+    ({"pen_change": ["M0 {pen}"]}, r"backend\.params\.pen_change.*'pen' is not a placeholder; use \{index\}"),
 ])
 def test_bad_plotter_profile_is_a_one_line_error_and_writes_nothing(tmp_path, over, match):
     data = yaml.safe_load(Path(load_profile("plotter").source).read_text())
