@@ -5,7 +5,8 @@ the canvas needs (a coverage a_i in [0, 1]). Inks are treated as subtractive fil
 absorbs α_i = 1 − its RGB colour, and the picture needs an absorption A = 1 − RGB. The
 default split, ``gcr``, is grey-component replacement generalised to any palette: the pens,
 darkest first, each take as much of what is still needed as they can without putting more
-than that into any channel, and what they take is subtracted before the next pen's turn. For
+than that into any channel the ink markedly darkens (``LIMITING``), and what they take is
+subtracted before the next pen's turn. For
 cyan, magenta, yellow and black this is 100 % GCR: black draws min(C, M, Y), and at every spot
 at least one of C, M, Y is left with nothing, so the pens do not pile their inks on the same
 places. ``naive`` gives each pen its own share of the picture regardless of the others (cyan
@@ -51,6 +52,10 @@ SEPARATIONS = ("gcr", "naive")
 PENS_HELP = ("Valid pens: cmyk, cmy, profile (the profile's pens: list), or colours separated by commas "
              "(#rrggbb or CSS names, e.g. black,red,#1f77b4)")
 MIN_ABSORPTION = 0.05  # a pen lighter than this in every channel leaves no visible ink on white paper
+# GCR: a pen takes no more than its channels still need, counting only the channels it darkens
+# by at least this share of its strongest one (a real red ink absorbs a little red light too;
+# counting that channel would stop it wherever black has already darkened red).
+LIMITING = 0.3
 MIN_SHARE = 0.005  # a pen with less of the drawing's time than this is left out (recorded as skipped)
 SEPARATION_PX = TARGET_WIDTH_PX  # the separations are made on the target's grid
 
@@ -169,7 +174,7 @@ def separate(rgb: np.ndarray, pens: Sequence[Pen], method: str = "gcr") -> np.nd
         return out
     for i in sorted(range(len(pens)), key=lambda j: -pens[j].absorption.sum()):  # darkest first
         a = pens[i].absorption
-        ch = a > MIN_ABSORPTION / 2  # the channels this ink darkens
+        ch = a >= LIMITING * a.max()  # the channels this ink darkens markedly
         take = np.clip((need[..., ch] / a[ch]).min(axis=-1), 0.0, 1.0)
         out[..., i] = take
         need = np.clip(need - take[..., None] * a, 0.0, 1.0)

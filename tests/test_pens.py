@@ -77,6 +77,15 @@ def test_a_palette_of_any_colours_is_separated_darkest_first():
     assert a == pytest.approx([1.0, 0.0])
     b = separate(_patch([0.3, 0.3, 0.3]), pens)[0, 0]
     assert b == pytest.approx([0.0, 0.7])
+    # a real red ink absorbs some red light too; black darkening red first does not stop it
+    real = [Pen("black", "#000000", 4e-4), Pen("red", "#d62728", 4e-4)]
+    orange = np.array([0.9, 0.4, 0.2])
+    k, r = separate(_patch(orange), real)[0, 0]
+    assert k == pytest.approx(0.1) and r > 0.5
+    laid = 1 - (k * real[0].absorption + r * real[1].absorption)
+    # green as the picture has it, red light a little darker (red ink's weak absorption);
+    # blue too light: two pens without yellow cannot make orange
+    assert laid[1] == pytest.approx(orange[1]) and orange[0] - 0.1 < laid[0] < orange[0]
 
 
 def test_pen_specs_and_their_errors(tmp_path):
