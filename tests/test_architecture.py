@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 CORE = Path(__file__).resolve().parents[1] / "ergoframe"
-FRONT_END = {"cli.py", "__main__.py"}
+FRONT_END = {"cli.py", "__main__.py", "vpype_plugin.py"}  # vpype_plugin: the `vpype ergoframe` command
 FORBIDDEN = ("ergoframe_plugins", "argparse", "tqdm", "click", "rich")
 
 
