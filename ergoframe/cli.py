@@ -21,6 +21,7 @@ FLAGS = {
     "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed", "fit": "--fit",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
     "run_dir": "RUN_DIR", "planners": "--planners", "drawing": "DRAWING", "figure": "--figure",
+    "pens": "--pens", "separation": "--separation",
 }
 
 

@@ -224,3 +224,17 @@ def test_drawn_overlap_is_lower_with_gcr_than_naive(colour_png, tmp_path):
         got[method] = res.summary["pens"]["drawn_overlap"]
         assert res.summary["pens"]["separation"] == method
     assert got["gcr"] < got["naive"]
+
+
+def test_the_cli_draws_pens_with_a_stroke_planner_and_names_its_flags(colour_png, tmp_path, run_cli, check_run):
+    code, out, err = run_cli("draw", "--robot", "plotter", "--image", colour_png, "--pens", "cmyk", "--controller",
+                             "classic", "--duration", 6, "-K", 16, "--out", tmp_path / "r", "-q")
+    assert code == 0, err
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    inked = [p for p in s["gcode"]["pens"] if p["strokes"]]  # a pen with a sliver of time may draw nothing
+    assert s["controller"] == "classic" and s["pen_changes"] == len(inked) - 1 >= 2
+    assert s["pen_lifts"] > s["pen_changes"]  # the planner's own lifts, within each pen
+    check_run(tmp_path / "r")
+    code, out, err = run_cli("draw", "--image", colour_png, "--pens", "cmky", "--out", tmp_path / "bad")
+    assert code == 2 and err.count("\n") == 1 and "--pens: 'cmky' is not a colour or palette" in err
+    assert not (tmp_path / "bad").exists()

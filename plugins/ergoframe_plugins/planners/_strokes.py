@@ -199,7 +199,7 @@ def order_strokes(strokes: list[np.ndarray], start, two_opt: bool = True,
         order, flip = order[perm], flip[perm] ^ flipped
     out = [strokes[j][::-1] if f else strokes[j] for j, f in zip(order, flip)]
     ends = np.array([s[0] for s in out])
-    prev = np.vstack([p0, [s[-1] for s in out[:-1]]])
+    prev = np.vstack([p0] + [s[-1] for s in out[:-1]])  # one stroke: just the start
     return out, float(np.linalg.norm(ends - prev, axis=1).sum())
 
 
