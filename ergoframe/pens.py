@@ -56,6 +56,7 @@ MIN_ABSORPTION = 0.05  # a pen lighter than this in every channel leaves no visi
 # by at least this share of its strongest one (a real red ink absorbs a little red light too;
 # counting that channel would stop it wherever black has already darkened red).
 LIMITING = 0.3
+MAX_PENS = 16  # as many as a profile's pens: list holds
 MIN_SHARE = 0.005  # a pen with less of the drawing's time than this is left out (recorded as skipped)
 SEPARATION_PX = TARGET_WIDTH_PX  # the separations are made on the target's grid
 
@@ -92,7 +93,9 @@ def resolve_pens(spec: str | Sequence[Any], profile: Profile) -> list[Pen]:
         elif key in PALETTES:
             specs = [PenSpec(name=n, color=c) for n, c in PALETTES[key]]
         else:
-            tokens = [t.strip() for t in spec.split(",")]
+            tokens = [t.strip() for t in spec.split(",", MAX_PENS)]  # at most MAX_PENS + 1: refused below
+            if len(tokens) > MAX_PENS:
+                raise UsageError(f"{param('pens')}: more than {MAX_PENS} pens; one to {MAX_PENS} are drawn")
             if not spec.strip() or any(not t for t in tokens):
                 raise UsageError(f"{param('pens')}: {spec!r} is not a list of pens. {PENS_HELP}")
             specs = []
@@ -104,13 +107,14 @@ def resolve_pens(spec: str | Sequence[Any], profile: Profile) -> list[Pen]:
                     raise UsageError(f"{param('pens')}: {tok!r} is not a colour or palette. {PENS_HELP}") from None
     else:
         specs = []
+        spec = list(spec)[: MAX_PENS + 1]
         for i, item in enumerate(spec):
             try:
                 specs.append(item if isinstance(item, PenSpec) else PenSpec.model_validate(item))
             except ValidationError as exc:
                 raise UsageError(f"{param('pens')}: {describe_validation(exc, f'pens.{i}', PenSpec)}") from None
-    if not 1 <= len(specs) <= 16:
-        raise UsageError(f"{param('pens')}: {len(specs)} pens; one to 16 are drawn")
+    if not 1 <= len(specs) <= MAX_PENS:
+        raise UsageError(f"{param('pens')}: {len(specs)} pens; one to {MAX_PENS} are drawn")
     pens, seen = [], set()
     for s in specs:
         name = s.name if s.name not in seen else f"{s.name}-{len(pens) + 1}"

@@ -238,3 +238,16 @@ def test_the_cli_draws_pens_with_a_stroke_planner_and_names_its_flags(colour_png
     code, out, err = run_cli("draw", "--image", colour_png, "--pens", "cmky", "--out", tmp_path / "bad")
     assert code == 2 and err.count("\n") == 1 and "--pens: 'cmky' is not a colour or palette" in err
     assert not (tmp_path / "bad").exists()
+
+
+def test_hostile_pen_lists_and_a_blank_picture_are_one_line_errors(tmp_path):
+    prof = load_profile("plotter")
+    t0 = __import__("time").perf_counter()
+    with pytest.raises(UsageError, match="more than 16 pens"):
+        resolve_pens("red," * 1_000_000, prof)
+    assert __import__("time").perf_counter() - t0 < 1.0  # refused before a million colours are parsed
+    white = tmp_path / "white.png"
+    cv2.imwrite(str(white), np.full((40, 40, 3), 255, np.uint8))
+    with pytest.raises(UsageError, match=r"white\.png: the image is blank") as info:
+        draw("plotter", image=white, pens="cmyk", duration=1, out=tmp_path / "r")
+    assert "\n" not in str(info.value) and not (tmp_path / "r").exists()
