@@ -85,7 +85,7 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
                    help="override one of the profile's backend.params (YAML value), repeatable")
     d.add_argument("--pens", metavar="cmyk|cmy|profile|COLOUR,…",
                    help="draw a colour picture with several pens, one layer each: a palette, the profile's "
-                   "pens: list, or colours (#rrggbb or CSS names) separated by commas (see docs/plotter.md)")
+                   "pens: list, or colours (#rrggbb or CSS names) separated by commas (see docs/pens.md)")
     d.add_argument("--separation", choices=("gcr", "naive"), default="gcr",
                    help="with --pens: how the picture is split among them (gcr: each pen takes what the darker "
                    "ones left; naive: each pen on its own)")

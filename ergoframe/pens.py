@@ -23,6 +23,7 @@ trajectory.csv and the colour preview ``drawing_pens.png``. A backend that can c
 """
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ from . import registry
 from .basis import Basis
 from .errors import IncompatibleError, UsageError, param
 from .interfaces import Job, Plan, Problem
-from .profile import PenSpec, Profile, build
+from .profile import MAX_SEED, PenSpec, Profile, build
 from .render import drawing_width_px, ink
 from .run import RunDir, Settings, write_contract
 from .target import TARGET_WIDTH_PX, Target, fit_box, load_image, parse_fit
@@ -258,10 +259,9 @@ def drawn_overlap(xy: np.ndarray, pen_down: np.ndarray | None, ranges: list[dict
 def _source_rgb(profile: Profile, image, text, sample) -> tuple[np.ndarray, str]:
     from .draw import _choose_source
 
-    if image is not None:
-        _choose_source(profile, image, text, sample)  # the same checks and messages as one pen
+    if image is not None and text is None and sample is None:
         return load_image(image, colour=True), str(image)
-    grey, source = _choose_source(profile, image, text, sample)
+    grey, source = _choose_source(profile, image, text, sample)  # the same checks and messages as one pen
     return np.repeat(grey[..., None], 3, axis=2), source
 
 
@@ -329,7 +329,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
         density = _quantised(cover[..., i])
         n_steps = int(steps[j])
         problem = Problem(basis=basis, phik=basis.phi_k(density), duration=n_steps * s.dt, dt=s.dt,
-                          x0=dyn.initial_state(here), seed=s.seed + j, target=density)
+                          x0=dyn.initial_state(here), seed=(s.seed + j) % (MAX_SEED + 1), target=density)
         ctl = build("controller", s.controller, profile)
         params = ctl.get_params()
         sub_progress = None
@@ -367,8 +367,6 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
 
     unique = out is None
     if out is None:
-        import re
-
         stamp = time.strftime("%Y%m%d-%H%M%S")
         tag = re.sub(r"[^A-Za-z0-9._-]+", "_", source.split(":", 1)[-1])[:24] or "drawing"
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{len(drawn)}pens"
