@@ -15,7 +15,7 @@ import vpype as vp
 import yaml
 
 from ergoframe.draw import draw
-from ergoframe.errors import ErgoframeError, IncompatibleError, ProfileError, UsageError
+from ergoframe.errors import IncompatibleError, ProfileError, UsageError
 from ergoframe.export import export
 from ergoframe.pens import Pen, PALETTES, resolve_pens, separate, stacked_fraction
 from ergoframe.profile import load_profile
