@@ -21,8 +21,9 @@ import cv2
 import numpy as np
 import yaml
 
-from ergoframe_plugins.backends.baxter.board import Board
-from ergoframe_plugins.backends.baxter.kinematics import MAX_ITER_COLD, ArmModel
+from ergoframe_plugins.backends.arm.board import Board
+from ergoframe_plugins.backends.arm.kinematics import MAX_ITER_COLD, ArmModel
+from ergoframe_plugins.backends.arm.params import baxter_arm
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIPPER_WIDTH = 0.10  # m: Baxter's electric parallel gripper holding a marker, across its fingers (≈ 0.1 m)
@@ -79,7 +80,7 @@ def main() -> None:
     prof = yaml.safe_load((ROOT / "robots/baxter.yaml").read_text())
     bp = prof["backend"]["params"]
     size = (prof["canvas"]["width"], prof["canvas"]["height"])
-    arms = {side: ArmModel(side, bp["pen_length"]) for side in ("right", "left")}
+    arms = {side: baxter_arm(side, bp["pen_mount"]["offset"][2]) for side in ("right", "left")}
 
     print("1. reach (share of the board's grid each arm's pen reaches, pen normal to the board)")
     centre = np.array(bp["board"]["center"], float)
