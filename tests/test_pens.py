@@ -112,7 +112,7 @@ def test_pen_specs_and_their_errors(tmp_path):
 
 
 def test_a_backend_that_cannot_change_pens_is_refused_before_planning(colour_png, tmp_path):
-    with pytest.raises(IncompatibleError, match="backend 'baxter' cannot change pens.*Backends that can: .*gcode"):
+    with pytest.raises(IncompatibleError, match="backend 'arm' cannot change pens.*Backends that can: .*gcode"):
         draw("baxter", image=colour_png, pens="cmyk", duration=2, out=tmp_path / "r")
     assert not (tmp_path / "r").exists()
 

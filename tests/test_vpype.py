@@ -111,7 +111,7 @@ def test_one_pen_and_the_canvas_profile(colour_png, tmp_path):
 @pytest.mark.parametrize("args, said", [
     (["--robot", "nosuch"], "Error: ergoframe: unknown robot 'nosuch'"),
     (["--pens", "cyan,notacolour"], "Error: ergoframe: --pens: 'notacolour' is not a colour"),
-    (["--robot", "baxter", "--pens", "cmyk"], "Error: ergoframe: backend 'baxter' cannot change pens"),
+    (["--robot", "baxter", "--pens", "cmyk"], "Error: ergoframe: backend 'arm' cannot change pens"),
     (["--duration", "-1"], "Error: Invalid value for '-d' / '--duration'"),
 ])
 def test_bad_input_is_one_line_from_vpype(colour_png, tmp_path, args, said):
