@@ -209,3 +209,8 @@ def test_the_old_baxter_backend_names_still_draw_with_one_deprecation_line(tmp_p
     assert len(warn) == 1 and "backend 'baxter'" in warn[0] and "'arm'" in warn[0], err
     summary = yaml.safe_load((tmp_path / "r" / "summary.json").read_text())
     assert summary["joints"][0] == "right_s0" and summary["backend"] == "baxter"
+
+
+def test_place_on_a_robot_that_is_no_arm_says_so_in_one_line():
+    code, _, err = cli("place", "--robot", "canvas")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "cannot search a board placement" in err, err
