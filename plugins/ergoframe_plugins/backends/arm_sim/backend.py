@@ -67,7 +67,7 @@ class ArmSimBackend(Backend):
         wall0 = time.perf_counter()
         with SimWorld(self.world_config(job.pen_width), motion.board) as world:
             load_seconds = time.perf_counter() - wall0
-            sim = Simulation(world, pipe, p, job, motion, camera_view(pipe, p.camera, motion.board))
+            sim = Simulation(world, pipe, p, job, motion, camera_view(pipe, p.camera, motion.board, world))
             stop = StopRequest()
             with stop_on_signals(stop):
                 res = pipe.stream(motion, send=sim.send, stop=stop, realtime=p.gui or p.realtime)
@@ -80,10 +80,15 @@ class ArmSimBackend(Backend):
         return sim.finish(res, t, xy, run_dir, camera, load_seconds, sim_wall)
 
 
-def camera_view(pipe: ArmPipeline, cam: CameraParams, board) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(eye, target, up) in the root frame: the profile's, or, where it gives none, a view of
-    the whole board from in front of it, to one side and above, at a distance that fits the
-    board into ~70 % of the field of view."""
+CAMERA_PROBE = (96, 72)  # px: the candidate views are compared at this size
+
+
+def camera_view(pipe: ArmPipeline, cam: CameraParams, board, world=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(eye, target, up) in the root frame: the profile's, or, where it gives none, the view
+    of the board from in front of it, at a distance that fits the board into ~70 % of the
+    field of view, leaning toward whichever side (toward the robot's base, away from it, to
+    either side, or none) shows most of the board past the arm in its start posture, where
+    it is when camera.png is taken (rendered small in ``world``; without one: toward the base)."""
     up = pipe.to_root(cam.up, True)
     Lx, Ly = board.size
     centre = board.points(np.array([[Lx / 2, Ly / 2]]))[0]
@@ -92,13 +97,24 @@ def camera_view(pipe: ArmPipeline, cam: CameraParams, board) -> tuple[np.ndarray
         return pipe.to_root(cam.eye), target, up
     d = 0.5 * max(Lx, Ly * cam.width / cam.height) / np.tan(np.radians(cam.fov) / 2) / 0.7
     r, u, n = board.T[:3, 0], board.T[:3, 1], board.T[:3, 2]
-    # In front, and off to the side opposite the arm's base (so the arm hides less of the board).
-    side = -np.sign(r @ (board.T[:3, 3] - pipe.base[:3, 3])) or 1.0
-    direction = n + 0.45 * side * r + 0.35 * u
-    eye = centre + d * direction / np.linalg.norm(direction)
     if abs(up @ n) > 0.95:  # a table-top board seen from above: the canvas's up is the picture's up
         up = u
-    return eye, target, up
+    toward = pipe.base[:3, 3] - centre
+    toward = toward - n * (toward @ n)  # in the board's plane
+    toward = toward / np.linalg.norm(toward) if np.linalg.norm(toward) > 1e-6 else -u
+    side = np.cross(n, toward)
+    eyes = [centre + d * v / np.linalg.norm(v)
+            for v in (n + 0.6 * toward, n + 0.6 * side, n - 0.6 * side, n - 0.6 * toward, n)]
+    if world is None:
+        return eyes[0], target, up
+    world.reset_arm(pipe.start)
+    w, h = CAMERA_PROBE
+
+    def seen(eye) -> int:
+        view, proj = world.matrices(eye, target, up, cam.fov, w, h)
+        return int((world.render(w, h, view, proj)[1] == world.board).sum())
+
+    return max(eyes, key=seen), target, up
 
 
 class BaxterSimBackend(ArmSimBackend):
