@@ -6,7 +6,8 @@ wire, this one hands it to PyBullet's position control and steps the physics
 ``physics_substeps`` times per control tick; between ticks the joint servo follows the
 commanded state (q + q̇ τ + ½ q̈ τ²), as a joint controller interpolating its set-point does
 (simulation.py, in the world of world.py). The ink is what the simulated pen tip leaves where
-it touches the board (ink.py).
+it touches the board (ink.py). With ``--feedback camera`` the plan is carried out a replan
+period at a time and seen by the simulated camera (camera.py, chunks.py).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from ergoframe.interfaces import Backend
 
 from ..baxter.pipeline import BaxterPipeline
 from ..baxter.stream import StopRequest, StreamStopped, stop_on_signals
+from .camera import CameraObserver
 from .params import BaxterSimParams, CameraParams
 from .simulation import SimWarning, Simulation
 from .world import SimWorld, WorldConfig
@@ -46,7 +48,17 @@ class BaxterSimBackend(Backend):
                            board_margin=p.board_margin, board_thickness=p.board_thickness,
                            gravity=p.gravity, gui=p.gui)
 
+    def observer(self, job, run_dir) -> CameraObserver:
+        """The simulated camera for ``--feedback camera``: it carries out the plan as it is
+        handed over and sees the board (camera.py)."""
+        return CameraObserver(self, job)
+
     def execute(self, plan, job, run_dir):
+        obs = job.observer
+        if isinstance(obs, CameraObserver):
+            if obs.started:  # finish the drawing the camera has watched, on the same simulation
+                return obs.finish(plan, run_dir)
+            obs.close()
         p = self.params
         pipe = self.pipeline()
         t, xy = np.asarray(plan.t, float), np.asarray(plan.pen, float)

@@ -15,7 +15,9 @@ import numpy as np
 from ergoframe.basis import Basis
 from ergoframe.render import drawing_width_px
 
-__all__ = ["InkGrid", "ink_likeness", "overlay"]
+__all__ = ["INK_RGB", "InkGrid", "ink_likeness", "overlay"]
+
+INK_RGB = (20, 30, 85)  # the fineliner's colour where the ink is solid, as the camera shows it
 
 SHIFT = 4  # sub-pixel bits for OpenCV's line drawing
 SUPER = 4  # lines are drawn at 4× and area-averaged down, so their width is the pen's, not ±1 px
@@ -97,7 +99,7 @@ def ink_likeness(ink_density: np.ndarray, target_density: np.ndarray, n: int = 6
 
 
 def overlay(rgb: np.ndarray, seg: np.ndarray, board_id: int, ink: np.ndarray, corners_px: np.ndarray,
-            colour=(20, 30, 85)) -> np.ndarray:
+            colour=INK_RGB) -> np.ndarray:
     """The ink drawn into a camera image: warped onto the drawing area's projected corners
     (top-left, top-right, bottom-right, bottom-left) and shown only where the board is
     visible, so the arm in front of it hides it."""

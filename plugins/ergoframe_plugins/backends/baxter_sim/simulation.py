@@ -54,8 +54,11 @@ class Simulation:
         self.step_height = array("d")
         self.other_links: set[str] = set()
         self.frames: list[np.ndarray] = []
-        total = len(motion.stacked()["t"])
-        self.frame_ticks = set(np.linspace(0, total - 1, p.frames).round().astype(int).tolist()) if p.frames else set()
+        # A motion solved piece by piece (camera feedback) comes without segments: its
+        # observer keeps one frame per observation instead.
+        total = len(motion.stacked()["t"]) if motion.segments else 0
+        self.frame_ticks = set(np.linspace(0, total - 1, p.frames).round().astype(int).tolist()) \
+            if p.frames and total else set()
 
     # -- one control tick ------------------------------------------------------------------
     def send(self, k, tk, q, qd, qdd, phase) -> None:
@@ -95,6 +98,12 @@ class Simulation:
                                                               / self.p.camera.width))))
 
     def camera_image(self, width: int, height: int) -> np.ndarray:
+        return self.camera_shot(width, height)[0]
+
+    def camera_shot(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The camera's RGB image with the ink on the board, where the board is seen (a bool
+        mask: the arm in front of it hides it), and the drawing area's corners in the image
+        (pixels; canvas top-left, top-right, bottom-right, bottom-left)."""
         c = self.p.camera
         w = self.w
         view, proj = w.matrices(c.eye, c.target, c.up, c.fov, width, height)
@@ -102,7 +111,8 @@ class Simulation:
         Lx, Ly = self.size
         corners = self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]),
                                            self.p.press_depth)
-        return overlay(rgb, seg, w.board, self.ink.flush(), project(corners, view, proj, width, height))
+        corners_px = project(corners, view, proj, width, height)
+        return overlay(rgb, seg, w.board, self.ink.flush(), corners_px), seg == w.board, corners_px
 
     # -- after the stream ------------------------------------------------------------------
     def finish(self, res: StreamResult, t, xy, run_dir, camera: np.ndarray, load_seconds: float,
