@@ -29,10 +29,11 @@ from ..baxter.stream import StopRequest, StreamResult, StreamStopped, stop_on_si
 from .chunks import ChunkPlanner
 from .ink import INK_RGB
 from .simulation import Simulation
-from .world import SimWorld
+from .world import SimWorld, project
 
 __all__ = ["BoardRectifier", "CameraObserver"]
 
+ROI_MARGIN_PX = 3  # pixels read out around the drawing area's corners
 EDGE_PX = 1  # rectified pixels next to what hides the board are not trusted either
 
 
@@ -123,11 +124,11 @@ class CameraObserver(Observer):
             self._stream(motion)
         self._record(xy, pen_down)
         t0 = time.perf_counter()
-        rgb, visible, _ = self.sim.camera_shot(self.p.camera.width, self.p.camera.height)
+        rgb, visible, _ = self.sim.camera_shot(self.p.camera.width, self.p.camera.height, self.box)
         self.seen_px = self.rect.darkness(grey(rgb), visible, self.seen_px)
         self.observe_ms.append(1e3 * (time.perf_counter() - t0))
         if self.p.frames:
-            self.frames.append(self._frame(rgb))
+            self.frames.append(rgb)  # animation.gif: what the camera read, each observation
         return self.seen_px.copy()
 
     # -- the run -----------------------------------------------------------------------------
@@ -184,7 +185,18 @@ class CameraObserver(Observer):
         self.sim = Simulation(world, self.pipe, self.p, job, Motion([], self.pipe.dt, self.chunks.board,
                                                                     self.pipe.limits))
         self._xy = None
-        rgb, visible, corners = self.sim.camera_shot(self.p.camera.width, self.p.camera.height)
+        c = self.p.camera
+        view, proj = world.matrices(c.eye, c.target, c.up, c.fov, c.width, c.height)
+        world.hide_unseen_base(c.width, c.height, view, proj)
+        # Only the pixels around the drawing area are read out (a region of interest).
+        corners = project(self.sim.area_corners(), view, proj, c.width, c.height)
+        u0, v0 = np.maximum(np.floor(corners.min(0)).astype(int) - ROI_MARGIN_PX, 0)
+        u1, v1 = np.minimum(np.ceil(corners.max(0)).astype(int) + ROI_MARGIN_PX, (c.width, c.height))
+        if u1 - u0 < 8 or v1 - v0 < 8:
+            raise PlanningError(f"the drawing area is not in the camera's picture (backend.params.camera: eye "
+                                f"{tuple(c.eye)}, target {tuple(c.target)}); camera feedback needs to see it")
+        self.box = (int(u0), int(v0), int(u1), int(v1))
+        rgb, visible, corners = self.sim.camera_shot(c.width, c.height, self.box)
         self.rect = BoardRectifier(corners, job.size, float(grey(np.uint8([[INK_RGB]]))[0, 0]))
         self.rect.calibrate(grey(rgb), visible)
         self.seen_px = np.zeros((self.rect.H, self.rect.W), np.float32)
@@ -217,12 +229,6 @@ class CameraObserver(Observer):
             raise PlanningError(f"the plan changed samples the camera observer had already drawn (the first "
                                 f"{m} of {len(xy)}); a controller with camera feedback may only replan what "
                                 "is not drawn yet")
-
-    def _frame(self, rgb: np.ndarray) -> np.ndarray:
-        w = self.p.camera.frame_width
-        h = max(2, round(w * rgb.shape[0] / rgb.shape[1]))
-        return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-
 
 def _concatenate(results: list[StreamResult], dt: float) -> StreamResult:
     """The pieces' commands as one stream. Every piece starts with a tick at rest where the

@@ -53,7 +53,8 @@ class InkGrid:
         return int(self.touched.sum())
 
     def flush(self) -> np.ndarray:
-        """Rasterise the samples added since the last flush; returns the grid."""
+        """Rasterise the samples added since the last flush; returns the grid (the live array:
+        later flushes update it in place)."""
         n = len(self._on)
         a = max(0, self._drawn - 1)  # keep the last drawn sample: segments join up
         if n - a >= 1:
@@ -69,7 +70,15 @@ class InkGrid:
                 polys.append(seg)
             if polys:
                 cv2.polylines(self._hi, polys, False, 0, self.thickness, cv2.LINE_8, shift=SHIFT)
-                self.image = cv2.resize(self._hi, (self.W, self.H), interpolation=cv2.INTER_AREA)
+                # Only the region the new lines touch is averaged down again: a camera
+                # watching the drawing flushes every replan, and the 4× grid is ~40 MB.
+                lo = np.concatenate(polys).reshape(-1, 2).min(0) / (1 << SHIFT) - self.thickness
+                hi = np.concatenate(polys).reshape(-1, 2).max(0) / (1 << SHIFT) + self.thickness
+                x0, y0 = (max(0, int(v // SUPER) - 1) for v in lo)
+                x1, y1 = min(self.W, int(hi[0] // SUPER) + 2), min(self.H, int(hi[1] // SUPER) + 2)
+                if x1 > x0 and y1 > y0:
+                    self.image[y0:y1, x0:x1] = cv2.resize(self._hi[y0 * SUPER:y1 * SUPER, x0 * SUPER:x1 * SUPER],
+                                                          (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
         self._drawn = n
         return self.image
 
@@ -104,19 +113,27 @@ def overlay(rgb: np.ndarray, seg: np.ndarray, board_id: int, ink: np.ndarray, co
     (top-left, top-right, bottom-right, bottom-left) and shown only where the board is
     visible, so the arm in front of it hides it."""
     h, w = rgb.shape[:2]
-    alpha = 1.0 - ink.astype(np.float32) / 255.0
-    span = float(np.linalg.norm(corners_px[1] - corners_px[0]))
+    span = float(max(np.linalg.norm(corners_px[1] - corners_px[0]), np.linalg.norm(corners_px[2] - corners_px[3])))
     if span < 2:
         return rgb
-    # Shrink first so the warp does not alias thin lines away.
-    k = min(1.0, 2.0 * span / ink.shape[1])
+    # Area-averaged first to about the camera's own pixel size, as a sensor integrates the
+    # light of its pixels: a thin line becomes a light grey one, not a dashed one.
+    k = min(1.0, span / ink.shape[1])
     if k < 1.0:
-        alpha = cv2.resize(alpha, (max(2, int(ink.shape[1] * k)), max(2, int(ink.shape[0] * k))),
-                           interpolation=cv2.INTER_AREA)
-    ah, aw = alpha.shape
-    src = np.float32([[0, 0], [aw, 0], [aw, ah], [0, ah]])
-    M = cv2.getPerspectiveTransform(src, np.float32(corners_px))
-    a = cv2.warpPerspective(alpha, M, (w, h), flags=cv2.INTER_LINEAR, borderValue=0.0)
-    a = np.where(seg == board_id, np.clip(a * 1.15, 0.0, 1.0), 0.0)[..., None]
-    out = rgb.astype(np.float32) * (1 - a) + np.asarray(colour, np.float32) * a
-    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        ink = cv2.resize(ink, (max(2, int(round(ink.shape[1] * k))), max(2, int(round(ink.shape[0] * k)))),
+                         interpolation=cv2.INTER_AREA)
+    ah, aw = ink.shape
+    # Only the image's part around the area is blended.
+    u0, v0 = np.maximum(np.floor(corners_px.min(0)).astype(int) - 2, 0)
+    u1, v1 = np.minimum(np.ceil(corners_px.max(0)).astype(int) + 3, (w, h))
+    if u1 <= u0 or v1 <= v0:
+        return rgb
+    src = np.float32([[0, 0], [aw, 0], [aw, ah], [0, ah]]) - 0.5
+    M = cv2.getPerspectiveTransform(src, np.float32(corners_px - (u0, v0) - 0.5))
+    alpha = (255.0 - ink.astype(np.float32)) * (1.0 / 255.0)
+    a = cv2.warpPerspective(alpha, M, (u1 - u0, v1 - v0), flags=cv2.INTER_LINEAR, borderValue=0.0)
+    a = np.where(seg[v0:v1, u0:u1] == board_id, a, 0.0)[..., None]
+    out = rgb.copy()
+    part = rgb[v0:v1, u0:u1].astype(np.float32)
+    out[v0:v1, u0:u1] = np.clip(part * (1 - a) + np.asarray(colour, np.float32) * a + 0.5, 0, 255).astype(np.uint8)
+    return out

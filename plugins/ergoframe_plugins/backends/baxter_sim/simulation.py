@@ -22,7 +22,7 @@ from ..baxter.planning import PHASES
 from ..baxter.stream import StreamResult
 from .ink import InkGrid, ink_likeness, overlay
 from .params import BaxterSimParams
-from .world import SimWorld, project
+from .world import SimWorld, crop_projection, project
 
 __all__ = ["Simulation", "SimWarning"]
 
@@ -100,19 +100,27 @@ class Simulation:
     def camera_image(self, width: int, height: int) -> np.ndarray:
         return self.camera_shot(width, height)[0]
 
-    def camera_shot(self, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def camera_shot(self, width: int, height: int, box: tuple[int, int, int, int] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The camera's RGB image with the ink on the board, where the board is seen (a bool
         mask: the arm in front of it hides it), and the drawing area's corners in the image
-        (pixels; canvas top-left, top-right, bottom-right, bottom-left)."""
+        (pixels; canvas top-left, top-right, bottom-right, bottom-left). ``box`` (u0, v0, u1,
+        v1): only those pixels of the width × height image, the same as a crop of it."""
         c = self.p.camera
         w = self.w
         view, proj = w.matrices(c.eye, c.target, c.up, c.fov, width, height)
+        if box is not None:
+            proj = crop_projection(proj, width, height, box)
+            width, height = box[2] - box[0], box[3] - box[1]
         rgb, seg = w.render(width, height, view, proj)
-        Lx, Ly = self.size
-        corners = self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]),
-                                           self.p.press_depth)
-        corners_px = project(corners, view, proj, width, height)
+        corners_px = project(self.area_corners(), view, proj, width, height)
         return overlay(rgb, seg, w.board, self.ink.flush(), corners_px), seg == w.board, corners_px
+
+    def area_corners(self) -> np.ndarray:
+        """The drawing area's corners on the simulated surface, base frame: canvas top-left,
+        top-right, bottom-right, bottom-left."""
+        Lx, Ly = self.size
+        return self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]), self.p.press_depth)
 
     # -- after the stream ------------------------------------------------------------------
     def finish(self, res: StreamResult, t, xy, run_dir, camera: np.ndarray, load_seconds: float,

@@ -30,7 +30,7 @@ from ..baxter.dependencies import require
 from ..baxter.kinematics import JOINTS, pen_tip_placement
 from .urdf import PEN_BODY_RADIUS, prepared_urdf
 
-__all__ = ["SimWorld", "WorldConfig", "pybullet_module", "project"]
+__all__ = ["SimWorld", "WorldConfig", "crop_projection", "pybullet_module", "project"]
 
 # A wrist contact is the pen's within this of its barrel (the finger pads start ~10.2 mm off
 # the pen axis, the barrel's surface is at 9 mm) and from 2 mm past the tip to the gripper.
@@ -259,6 +259,32 @@ class SimWorld:
         proj = p.computeProjectionMatrixFOV(fov, width / height, 0.05, 6.0, physicsClientId=self.client)
         return view, proj
 
+    def hide_unseen_base(self, width: int, height: int, view, proj) -> bool:
+        """Stop drawing the robot's static base (torso, head, other arm) in this camera's
+        renders when none of it is in the picture: it never moves, and TinyRenderer spends
+        ~40 % of a frame on its meshes. Checked with the arm hidden, so nothing it covers now
+        can show later. True if hidden. Not in the GUI, where it would vanish from the window."""
+        p, c = self.p, self.client
+        if self.cfg.gui:
+            return False
+        shapes = p.getVisualShapeData(self.robot, physicsClientId=c)
+        arm = _shape_indices(shapes, lambda link: link >= 0)
+        for link, k, _ in arm:
+            p.changeVisualShape(self.robot, link, shapeIndex=k, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+        try:
+            _, _, _, _, seg = p.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+                                               flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+                                               physicsClientId=c)
+        finally:
+            for link, k, rgba in arm:
+                p.changeVisualShape(self.robot, link, shapeIndex=k, rgbaColor=list(rgba), physicsClientId=c)
+        # With link indices the base's pixels hold the robot's id alone (link -1 + 1 = 0).
+        if (np.asarray(seg) == self.robot).any():
+            return False
+        for link, k, _ in _shape_indices(shapes, lambda link: link < 0):
+            p.changeVisualShape(self.robot, link, shapeIndex=k, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+        return True
+
     def render(self, width: int, height: int, view, proj) -> tuple[np.ndarray, np.ndarray]:
         """(RGB uint8 image, segmentation mask of body ids) with the headless TinyRenderer."""
         p = self.p
@@ -269,6 +295,18 @@ class SimWorld:
         return rgb.copy(), np.asarray(seg).reshape(height, width)
 
 
+def crop_projection(proj, width: int, height: int, box: tuple[int, int, int, int]) -> list[float]:
+    """The projection that renders only pixels ``box`` = (u0, v0, u1, v1) of a width × height
+    image under ``proj``, pixel for pixel the same (a camera's region-of-interest readout):
+    TinyRenderer's time grows with the pixels it fills."""
+    u0, v0, u1, v1 = box
+    sx, sy = (u1 - u0) / width, (v1 - v0) / height
+    cx, cy = (u0 + u1) / width - 1.0, 1.0 - (v0 + v1) / height
+    S = np.array([[1 / sx, 0, 0, -cx / sx], [0, 1 / sy, 0, -cy / sy], [0, 0, 1, 0], [0, 0, 0, 1]])
+    P = S @ np.asarray(proj, float).reshape(4, 4).T
+    return P.T.ravel().tolist()
+
+
 def project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarray:
     """Pixel coordinates (u right, v down) of base-frame points under PyBullet's matrices."""
     V = np.asarray(view, float).reshape(4, 4).T  # PyBullet's matrices are column-major
@@ -277,6 +315,20 @@ def project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarr
     clip = (P @ V @ X.T).T
     ndc = clip[:, :3] / clip[:, 3:4]
     return np.c_[(ndc[:, 0] + 1) * 0.5 * width, (1 - ndc[:, 1]) * 0.5 * height]
+
+
+def _shape_indices(shapes, which) -> list[tuple[int, int, tuple]]:
+    """(link, shape index within the link, rgba) of getVisualShapeData's rows for the links
+    ``which`` accepts (changeVisualShape numbers a link's shapes in that order)."""
+    seen: dict[int, int] = {}
+    out = []
+    for row in shapes:
+        link = row[1]
+        k = seen.get(link, 0)
+        seen[link] = k + 1
+        if which(link):
+            out.append((link, k, tuple(row[7])))
+    return out
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
