@@ -29,7 +29,7 @@ from .linalg import discretise
 from .registry import PLUGIN_API_VERSION
 
 __all__ = ["NoParams", "Plugin", "PluginRef", "Dynamics", "Problem", "Plan", "Controller", "Execution", "Job",
-           "Backend", "Observer", "Transport", "KIND_BASES", "PROFILE_QUANTITIES", "describe_validation", "quote"]
+           "Observer", "Backend", "Transport", "KIND_BASES", "PROFILE_QUANTITIES", "describe_validation", "quote"]
 
 # Profile-level quantities: a Params field with one of these names receives the profile's value
 # (at that dotted profile path) when the core builds the plugin from a profile, unless the
@@ -390,9 +390,9 @@ class Job:
     controller: str
     dynamics: Dynamics
     seed: int = 0
-    # The Observer the backend made for this run (``--feedback camera``), so ``execute`` can
-    # finish the drawing it has begun; None without camera feedback.
-    observer: "Observer | None" = None
+    # The observer the backend made for ``--feedback camera`` (Backend.observer), so execute
+    # can finish the drawing on the same simulation the camera watched; None otherwise.
+    observer: Any = None
 
     @property
     def size(self) -> tuple[float, float]:
@@ -424,25 +424,27 @@ class Execution:
 
 class Observer(ABC):
     """Sees the drawing made so far. ``observe(plan, upto)`` carries out plan samples up to
-    index ``upto`` (exclusive of nothing already done: it continues from where the previous
-    call stopped) and returns the darkness of the ink seen on the canvas so far: a float array
+    index ``upto`` (it continues from where the previous call stopped: nothing already done is
+    done again) and returns the darkness of the ink seen on the canvas so far: a float array
     H × W in [0, 1] (0 paper, 1 black), row 0 at the top of the canvas, covering exactly the
     canvas rectangle (any resolution; the caller resizes)."""
+
     @abstractmethod
-    def observe(self, plan: Plan, upto: int) -> np.ndarray: ...
+    def observe(self, plan: Plan, upto: int) -> np.ndarray:
+        ...
 
 
 class Backend(Plugin):
     """Turns a plan into motion of one embodiment and writes what it produces."""
 
+    def observer(self, job: Job, run_dir: Any) -> Observer | None:
+        """A camera on this embodiment, for ``--feedback camera``; None: it has none."""
+        return None
+
     @abstractmethod
     def execute(self, plan: Plan, job: Job, run_dir: Any) -> Execution:
         """Carry out ``plan``; extra files go to ``run_dir`` (an ergoframe.run.RunDir)."""
         ...
-
-    def observer(self, job: Job, run_dir) -> Observer | None:
-        """A camera on this embodiment, for ``--feedback camera``; None: it has none."""
-        return None
 
     def estimate_seconds(self, strokes: list[np.ndarray], size: tuple[float, float]) -> float | None:
         """The time this machine would take to draw ``strokes`` (pen-down polylines on a canvas
