@@ -27,7 +27,7 @@ from ergoframe.interfaces import Observer
 from ..baxter.planning import Motion
 from ..baxter.stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
 from .chunks import ChunkPlanner
-from .ink import INK_RGB
+from .ink import INK_RGB, InkGrid
 from .simulation import Simulation
 from .world import SimWorld, project
 
@@ -82,12 +82,16 @@ class BoardRectifier:
             raise PlanningError(f"the camera's paper white ({float(self.white.min()):.0f}) is not brighter than the "
                                 f"ink ({self.black:.0f}): check the camera and the lighting")
 
-    def darkness(self, grey_now: np.ndarray, visible: np.ndarray, previous: np.ndarray) -> np.ndarray:
-        """Darkness in [0, 1]: 0 at the paper's white, 1 at solid ink; where the board is not
-        seen, ``previous`` (what was seen there last)."""
+    def darkness(self, grey_now: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(darkness in [0, 1]: 0 at the paper's white, 1 at solid ink; the rectified pixels
+        where the board is seen — elsewhere the darkness means nothing)."""
         assert self.white is not None, "calibrate first"
         d = np.clip((self.white - self.warp(grey_now)) / (self.white - self.black), 0.0, 1.0)
-        return np.where(self.seen(visible), d, previous).astype(np.float32)
+        return d.astype(np.float32), self.seen(visible)
+
+
+def _coverage(d: np.ndarray) -> np.ndarray:
+    return -np.log1p(-np.minimum(d, 0.999))
 
 
 class CameraObserver(Observer):
@@ -104,7 +108,7 @@ class CameraObserver(Observer):
         self.sim_wall = 0.0
         self.load_seconds = 0.0
         self.frames: list[np.ndarray] = []
-        self.seen_px: np.ndarray | None = None
+        self.hidden_share: list[float] = []  # of the drawing area hidden from the camera, per observation
         self._finalizer = None
 
     @property
@@ -125,11 +129,34 @@ class CameraObserver(Observer):
         self._record(xy, pen_down)
         t0 = time.perf_counter()
         rgb, visible, _ = self.sim.camera_shot(self.p.camera.width, self.p.camera.height, self.box)
-        self.seen_px = self.rect.darkness(grey(rgb), visible, self.seen_px)
+        d, seen = self.rect.darkness(grey(rgb), visible)
+        out = self._belief(d, seen, pen_down)
         self.observe_ms.append(1e3 * (time.perf_counter() - t0))
         if self.p.frames:
             self.frames.append(rgb)  # animation.gif: what the camera read, each observation
-        return self.seen_px.copy()
+        return out
+
+    def _belief(self, d: np.ndarray, seen: np.ndarray, pen_down) -> np.ndarray:
+        """What the camera sees where it sees the board. Where the arm hides it (the pen's
+        latest ink is right under it): what was seen there last plus the ink the motion since
+        then was commanded to leave, by the line model of the profile's pen (added as
+        coverage, so it saturates like ink)."""
+        pred = self._predict(pen_down)
+        self.last_seen = np.where(seen, d, self.last_seen)
+        self.pred_at_seen = np.where(seen, pred, self.pred_at_seen)
+        added = np.maximum(_coverage(pred) - _coverage(self.pred_at_seen), 0.0)
+        hidden = -np.expm1(-(_coverage(self.last_seen) + added))
+        self.hidden_share.append(float(1.0 - seen.mean()))
+        return np.where(seen, d, hidden).astype(np.float32)
+
+    def _predict(self, pen_down) -> np.ndarray:
+        """The commanded path's ink so far at the rectified resolution (the profile's pen)."""
+        xs, g = self.chunks.xy_done, self.predicted
+        for i in range(self._predicted_upto, self.chunks.done):
+            if np.isfinite(xs[i, 0]):
+                g.add(xs[i], True if pen_down is None else bool(pen_down[i]))
+        self._predicted_upto = self.chunks.done
+        return 1.0 - g.flush().astype(np.float32) / 255.0
 
     # -- the run -----------------------------------------------------------------------------
     def finish(self, plan, run_dir):
@@ -157,6 +184,7 @@ class CameraObserver(Observer):
                 "observe_ms_median": float(np.median(ms)) if len(ms) else None,
                 "observe_ms_max": float(ms.max()) if len(ms) else None,
                 "rectified_px": [self.rect.W, self.rect.H],
+                "hidden_share_median": float(np.median(self.hidden_share)) if self.hidden_share else None,
                 "note": "each observation: the camera rendered, rectified into canvas coordinates and "
                         "converted to darkness; the arm rests at the end of each piece",
             }
@@ -199,7 +227,10 @@ class CameraObserver(Observer):
         rgb, visible, corners = self.sim.camera_shot(c.width, c.height, self.box)
         self.rect = BoardRectifier(corners, job.size, float(grey(np.uint8([[INK_RGB]]))[0, 0]))
         self.rect.calibrate(grey(rgb), visible)
-        self.seen_px = np.zeros((self.rect.H, self.rect.W), np.float32)
+        zero = np.zeros((self.rect.H, self.rect.W), np.float32)
+        self.last_seen, self.pred_at_seen = zero, zero.copy()
+        self.predicted = InkGrid(job.size, job.pen_width, width_px=self.rect.W)
+        self._predicted_upto = 0
 
     def _stream(self, motion) -> None:
         wall0 = time.perf_counter()

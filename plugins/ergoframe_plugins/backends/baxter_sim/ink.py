@@ -26,12 +26,14 @@ SUPER = 4  # lines are drawn at 4× and area-averaged down, so their width is th
 class InkGrid:
     """Ink on a (H, W) uint8 grid, 255 = clean board, 0 = full ink; row 0 at the top."""
 
-    def __init__(self, size: tuple[float, float], pen_width: float, width_px: int | None = None):
+    def __init__(self, size: tuple[float, float], pen_width: float, width_px: int | None = None,
+                 line_width: float | None = None):
         self.size = (float(size[0]), float(size[1]))
         self.W = int(width_px or drawing_width_px(self.size, pen_width))
         self.H = max(1, round(self.W * self.size[1] / self.size[0]))
         self.scale = self.W / self.size[0]
-        self.thickness = max(1, int(round(pen_width * self.scale * SUPER)))
+        line = pen_width if line_width is None else line_width  # the line drawn (default: the pen's)
+        self.thickness = max(1, int(round(line * self.scale * SUPER)))
         self._hi = np.full((self.H * SUPER, self.W * SUPER), 255, np.uint8)
         self.image = np.full((self.H, self.W), 255, np.uint8)
         self._xy = array("d")  # x0, y0, x1, y1, …: one sample per physics step, compact

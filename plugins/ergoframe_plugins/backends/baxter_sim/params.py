@@ -3,6 +3,8 @@ stream) plus the simulation's and the camera's."""
 from __future__ import annotations
 
 import numpy as np
+from typing import Optional
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..baxter.params import BaxterParams, Vec3
@@ -40,6 +42,10 @@ class BaxterSimParams(BaxterParams):
     press_depth: float = Field(0.0005, ge=-0.05, le=0.005,
                                description="the simulated board surface lies this far in front of the planned "
                                "plane, m (negative: behind it, a board measured too close)")
+    ink_width: Optional[float] = Field(None, gt=0.0, le=0.02,
+                                       description="width of the line the simulated pen leaves, m (None: the "
+                                       "profile's pen.width); another value simulates a pen the profile "
+                                       "describes wrongly, which only feedback from the drawing can notice")
     tip_stiffness: float = Field(4000.0, gt=0.0, description="contact stiffness of the felt tip, N/m")
     tip_damping: float = Field(90.0, ge=0.0, description="contact damping of the felt tip, N·s/m")
     board_margin: float = Field(0.05, ge=0.0, le=1.0, description="board beyond the drawing area on each side, m")

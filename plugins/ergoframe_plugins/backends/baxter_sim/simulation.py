@@ -39,7 +39,8 @@ class Simulation:
         self.size = job.size
         self.n = p.physics_substeps
         self.h = pipe.dt / self.n
-        self.ink = InkGrid(job.size, job.pen_width)
+        # The grid's resolution follows the profile's pen; the line is the pen's actual width.
+        self.ink = InkGrid(job.size, job.pen_width, line_width=p.ink_width)
         T = motion.board.T  # the canvas frame in the base frame, as plain tuples for send()
         self.canvas_origin, self.canvas_x, self.canvas_y, self.canvas_normal = (
             tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
