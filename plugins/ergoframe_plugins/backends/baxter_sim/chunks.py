@@ -119,6 +119,7 @@ class ChunkPlanner:
         if not pieces:
             return None
         segs = [self._timed(*piece) for piece in pieces]
+        _hold(segs[-1], max(3, int(round(self.p.lookahead / self.pipe.dt)) + 2))
         self.segments += segs
         return Motion(segs, self.pipe.dt, self.board, self.limits, {})
 
@@ -200,6 +201,18 @@ class ChunkPlanner:
             seg.s = np.full(len(seg), float(at))
         seg.pen_down = phase == "draw"
         return seg
+
+
+def _hold(seg: Segment, ticks: int) -> None:
+    """A few ticks at rest on the piece's end. Ruckig's last re-plans aim at the final state
+    with a minimum duration that shrinks to one tick; a short reference (a pen lift and
+    return, 1.5 s) can end a few µrad away with a residual speed, where Ruckig then fails
+    (seen at ~1 in 10 pieces' ends). Held, it arrives. Every piece ends so; an open-loop
+    run has one such end."""
+    seg.q = np.vstack([seg.q, np.repeat(seg.q[-1:], ticks, axis=0)])
+    seg.qd = np.vstack([seg.qd, np.zeros((ticks, seg.qd.shape[1]))])
+    seg.qdd = np.vstack([seg.qdd, np.zeros((ticks, seg.qdd.shape[1]))])
+    seg.s = np.r_[seg.s, np.full(ticks, seg.s[-1])]
 
 
 def _run_end(mask: np.ndarray, i: int, upto: int) -> int:

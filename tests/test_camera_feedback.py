@@ -1,0 +1,215 @@
+"""``--feedback camera`` on baxter_sim, with the real PyBullet, Pinocchio and Ruckig: the plan
+carried out a piece at a time on one simulation, the camera image rectified into canvas
+coordinates, and what the run reports is what the camera watched."""
+from __future__ import annotations
+
+import inspect
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from ergoframe.basis import Basis
+from ergoframe.draw import draw
+from ergoframe.errors import PlanningError
+from ergoframe.interfaces import Job, Observer, Plan, Problem
+from ergoframe.profile import build, load_profile
+from ergoframe.run import RunDir, read_csv
+from ergoframe.target import Target, render_text
+from ergoframe_plugins.backends.baxter.planning import PHASES
+from ergoframe_plugins.backends.baxter_sim.camera import CameraObserver
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = ROOT / "robots" / "baxter_sim.yaml"
+DT = 0.01
+SPEED = 0.12  # m/s along the test pattern
+
+
+def _segment(a, b) -> np.ndarray:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / (SPEED * DT))) + 1)
+    return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+def pattern(size) -> tuple[np.ndarray, np.ndarray]:
+    """A known drawing: a square (one stroke), a pen-up travel, a bar near the top-left of the
+    canvas (a second stroke): not symmetric, so a flipped rectification would show."""
+    Lx, Ly = size
+    x0, x1, y0, y1 = 0.3 * Lx, 0.7 * Lx, 0.25 * Ly, 0.6 * Ly
+    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+    square = np.vstack([_segment(a, b)[(0 if i == 0 else 1):] for i, (a, b) in enumerate(zip(corners, corners[1:]))])
+    travel = _segment(square[-1], (0.15 * Lx, 0.85 * Ly))[1:-1]
+    bar = _segment((0.15 * Lx, 0.85 * Ly), (0.5 * Lx, 0.85 * Ly))
+    xy = np.vstack([square, travel, bar])
+    down = np.r_[np.ones(len(square), bool), np.zeros(len(travel), bool), np.ones(len(bar), bool)]
+    return xy, down
+
+
+def make_job(**backend_params):
+    prof = load_profile("baxter_sim")
+    size = prof.size
+    target = Target.from_grey(render_text("N", aspect=size[0] / size[1]), size, "text:N", "auto")
+    basis = Basis(10, size)
+    xy, down = pattern(size)
+    t = np.arange(len(xy)) * DT
+    dyn = build("dynamics", "single_integrator", prof)
+    problem = Problem(basis=basis, phik=target.phi_k(basis), duration=t[-1], dt=DT, x0=np.r_[xy[0]])
+    job = Job(profile=prof, target=target, problem=problem, controller="test pattern", dynamics=dyn)
+    plan = Plan(t=t, x=xy.copy(), u=np.zeros_like(xy), pen=xy, pen_down=down)
+    backend = build("backend", "baxter_sim", prof, backend_params or None)
+    return backend, job, plan
+
+
+def execute(backend, job, plan, out: Path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with RunDir(out) as run:
+            ex = backend.execute(plan, job, run)
+    return ex
+
+
+def ink_of(run: Path) -> np.ndarray:
+    return 1.0 - cv2.imread(str(run / "ink.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+
+
+@pytest.fixture(scope="module")
+def watched(tmp_path_factory):
+    """The pattern drawn once in one go and once observed in pieces (a boundary inside each
+    stroke, one inside the pen-up travel, one at the end of the square), then finished."""
+    tmp = tmp_path_factory.mktemp("camera")
+    backend, job, plan = make_job()
+    execute(backend, job, plan, tmp / "once")
+    backend, job, plan = make_job()
+    job.observer = obs = backend.observer(job, None)
+    n_square = int(np.argmin(plan.pen_down))
+    n_bar = len(plan.t) - int(np.argmax(plan.pen_down[::-1] == 0))
+    cuts = [n_square // 3, n_square, (n_square + n_bar) // 2, (n_bar + len(plan.t)) // 2, len(plan.t)]
+    seen = [obs.observe(plan, c) for c in cuts]
+    ink_before = obs.sim.ink.density.copy()
+    ticks_before = sum(len(r.t) for r in obs.results)
+    ex = execute(backend, job, plan, tmp / "pieces")
+    return {"tmp": tmp, "obs": obs, "plan": plan, "seen": seen, "cuts": cuts, "ex": ex,
+            "ink_before": ink_before, "ticks_before": ticks_before}
+
+
+def test_the_backend_offers_a_camera_and_the_observer_is_one():
+    backend, job, _ = make_job()
+    obs = backend.observer(job, None)
+    assert isinstance(obs, Observer) and isinstance(obs, CameraObserver)
+    assert obs.world is None  # nothing is built until the first observation
+
+
+def test_the_rectified_camera_shows_the_simulated_ink(watched):
+    """What the camera sees, rectified into canvas coordinates, agrees with the ink the
+    simulated tip left (ink.png), area-averaged to the rectified resolution."""
+    d = watched["seen"][-1]
+    ink = ink_of(watched["tmp"] / "pieces")
+    H, W = d.shape
+    assert 0.0 <= d.min() and d.max() <= 1.0 and np.isfinite(d).all()
+    assert abs(W / H - ink.shape[1] / ink.shape[0]) < 0.02  # the canvas's aspect
+    ref = cv2.resize(ink, (W, H), interpolation=cv2.INTER_AREA)
+    corr = np.corrcoef(d.ravel(), ref.ravel())[0, 1]
+    mae = np.abs(d - ref).mean()
+    assert corr > 0.85, corr
+    assert mae < 0.2 * ref.mean(), (mae, ref.mean())  # ref.mean() ≈ the pen's share of the canvas
+    assert abs(d.sum() / ref.sum() - 1.0) < 0.1  # the same amount of ink
+    # Where the pattern is: the bar near the top-left (row 0 is the canvas's top), the square below.
+    rows = d.mean(axis=1)
+    bar_row = 0.15 * H
+    assert abs(int(np.argmax(rows[: H // 3])) - bar_row) <= 2
+    cols = d[H // 3:].mean(axis=0)  # below the bar: the square's two vertical sides
+    left, right = int(np.argmax(cols[: W // 2])), W // 2 + int(np.argmax(cols[W // 2:]))
+    assert abs(left - 0.3 * W) <= 2 and abs(right - 0.7 * W) <= 2
+
+
+def test_each_observation_sees_the_ink_so_far(watched):
+    """Darkness only grows as the pen draws on; the first observation holds part of the square
+    only, the one after the travel no more than the one before it."""
+    s = [x.sum() for x in watched["seen"]]
+    assert 0 < s[0] < 0.6 * s[1]
+    assert abs(s[2] - s[1]) < 0.05 * s[1]  # the travel leaves no ink
+    assert s[3] > s[2] and s[4] > s[3]
+    assert len(watched["obs"].observe_ms) == len(watched["cuts"])
+
+
+def test_observing_in_pieces_leaves_the_same_ink_as_one_execution(watched):
+    a, b = ink_of(watched["tmp"] / "once"), ink_of(watched["tmp"] / "pieces")
+    assert a.shape == b.shape
+    assert np.abs(a - b).mean() < 0.05 * a.mean()
+    small = [cv2.resize(x, (64, round(64 * x.shape[0] / x.shape[1])), interpolation=cv2.INTER_AREA) for x in (a, b)]
+    assert np.corrcoef(small[0].ravel(), small[1].ravel())[0, 1] > 0.99
+    s = watched["ex"].summary
+    assert s["strokes"] == 2 and s["pen_lifts"] == 1
+    assert s["warnings"] == []
+    assert s["sim_tracking_rms_mm"] < 1.0 and s["pen_on_board_share"] > 0.97
+
+
+def test_execute_after_observation_does_not_redraw(watched):
+    """The whole plan was observed: execute only lifts the pen and returns, on the same
+    simulation, and writes the ink the camera watched."""
+    obs = watched["obs"]
+    after = ink_of(watched["tmp"] / "pieces")
+    assert np.array_equal(np.round(255 * (1 - after)), np.round(255 * (1 - watched["ink_before"])))
+    joints = read_csv(watched["tmp"] / "pieces" / "joints.csv")
+    phase = joints["phase"].astype(int)
+    # One approach at the start, one return at the end: nothing was drawn twice.
+    for name in ("approach", "return"):
+        ticks = np.flatnonzero(phase == PHASES.index(name))
+        assert len(ticks) and np.all(np.diff(ticks) == 1), name
+    last = len(obs.results[-1].t)
+    assert len(phase) == watched["ticks_before"] + last
+    assert set(phase[-last:]) <= {PHASES.index("pen_up"), PHASES.index("return")}
+    cf = watched["ex"].summary["camera_feedback"]
+    assert cf["observations"] == len(watched["cuts"]) and cf["pieces"] == len(obs.results)
+    assert obs.world is None  # the simulation is closed once the run is written
+
+
+def test_a_plan_that_rewrites_what_is_drawn_is_refused(tmp_path):
+    backend, job, plan = make_job()
+    obs = backend.observer(job, None)
+    obs.observe(plan, 40)
+    changed = Plan(t=plan.t, x=plan.x, u=plan.u, pen=plan.pen.copy(), pen_down=plan.pen_down)
+    changed.pen[10] += 0.01
+    with pytest.raises(PlanningError, match="already drawn"):
+        obs.observe(changed, 80)
+    obs.close()
+
+
+def test_an_unreachable_canvas_is_refused_before_anything_moves(tmp_path):
+    backend, job, plan = make_job(board={"center": [1.6, -0.7, 0.25], "normal": [-1, 0, 0], "up": [0, 0, 1]})
+    obs = backend.observer(job, None)
+    with pytest.raises(PlanningError, match="out of reach of the arm") as exc:
+        obs.observe(plan, 50)
+    assert "\n" not in str(exc.value) and "camera feedback replans anywhere on the canvas" in str(exc.value)
+    assert obs.world is None
+
+
+# -- the controller's feedback (the core's --feedback, from the ink branch) -----------------
+HAS_FEEDBACK = "feedback" in inspect.signature(draw).parameters
+
+
+@pytest.mark.skipif(not HAS_FEEDBACK, reason="needs the core's --feedback option (the ink branch's draw.py)")
+def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
+    """The same short drawing, the same drawing time, open loop and replanned from the camera,
+    with a pen that leaves a line twice as wide as the profile says (which only the camera
+    can notice): the ink's ε against the target (ink_metric, recomputed here from ink.png and
+    target.png) is lower with the camera."""
+    data = yaml.safe_load(PROFILE.read_text())
+    data["backend"]["params"]["ink_width"] = 2 * data["pen"]["width"]
+    prof = tmp_path / "wide_pen.yaml"
+    prof.write_text(yaml.safe_dump(data))
+    eps = {}
+    for fb in ("none", "camera"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = draw(prof, text="N", duration=10.0, coefficients=20, feedback=fb, out=tmp_path / fb)
+        s = res.summary
+        assert s["feedback"] == fb and s["duration"] == 10.0
+        ink, target = ink_of(res.out), 1.0 - cv2.imread(str(res.out / "target.png"), 0) / 255.0
+        b = Basis(s["coefficients"], (s["canvas"]["width"], s["canvas"]["height"]))
+        eps[fb] = b.metric(b.phi_k(ink), b.phi_k(target))
+        assert abs(eps[fb] - s["ink_metric"]) <= 0.03 * s["ink_metric"]
+    assert eps["camera"] < 0.95 * eps["none"], eps
