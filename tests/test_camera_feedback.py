@@ -113,16 +113,20 @@ def test_the_rectified_camera_shows_the_simulated_ink(watched):
     ref = cv2.resize(ink, (W, H), interpolation=cv2.INTER_AREA)
     corr = np.corrcoef(d.ravel(), ref.ravel())[0, 1]
     mae = np.abs(d - ref).mean()
-    assert corr > 0.85, corr
-    assert mae < 0.2 * ref.mean(), (mae, ref.mean())  # ref.mean() ≈ the pen's share of the canvas
+    assert np.corrcoef(d.ravel(), ref.ravel())[0, 1] > 0.9
+    # The camera's two resamplings (ink → image → canvas) spread a line over about a pixel:
+    # compared after a 1 px blur, ink misplaced by 2 px gives 0.63 and 0.6 × the mean.
+    a, b = (cv2.GaussianBlur(x.astype(np.float32), (0, 0), 1.0) for x in (d, ref))
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.98
+    assert np.abs(a - b).mean() < 0.25 * b.mean()
     assert abs(d.sum() / ref.sum() - 1.0) < 0.1  # the same amount of ink
     # Where the pattern is: the bar near the top-left (row 0 is the canvas's top), the square below.
     rows = d.mean(axis=1)
     bar_row = 0.15 * H
-    assert abs(int(np.argmax(rows[: H // 3])) - bar_row) <= 2
+    assert abs(int(np.argmax(rows[: H // 3])) - bar_row) <= 1.5
     cols = d[H // 3:].mean(axis=0)  # below the bar: the square's two vertical sides
     left, right = int(np.argmax(cols[: W // 2])), W // 2 + int(np.argmax(cols[W // 2:]))
-    assert abs(left - 0.3 * W) <= 2 and abs(right - 0.7 * W) <= 2
+    assert abs(left - 0.3 * W) <= 1.5 and abs(right - 0.7 * W) <= 1.5
 
 
 def test_each_observation_sees_the_ink_so_far(watched):
@@ -191,25 +195,46 @@ def test_an_unreachable_canvas_is_refused_before_anything_moves(tmp_path):
 HAS_FEEDBACK = "feedback" in inspect.signature(draw).parameters
 
 
+def tone_error(run: Path, darkest: float, n: int = 64, sigma: float = 1.5) -> float:
+    """Mean |ink's darkness − the tone the controller aims at| (darkest × the target's density),
+    both from the run's files, area-averaged to ``n`` px wide and blurred by ``sigma`` px (the
+    scale of ink_likeness)."""
+    ink, target = ink_of(run), 1.0 - cv2.imread(str(run / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    H = round(n * ink.shape[0] / ink.shape[1])
+
+    def small(a):
+        return cv2.GaussianBlur(cv2.resize(a, (n, H), interpolation=cv2.INTER_AREA), (0, 0), sigma)
+
+    return float(np.abs(small(ink) - darkest * small(target)).mean())
+
+
 @pytest.mark.skipif(not HAS_FEEDBACK, reason="needs the core's --feedback option (the ink branch's draw.py)")
 def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
-    """The same short drawing, the same drawing time, open loop and replanned from the camera,
-    with a pen that leaves a line twice as wide as the profile says (which only the camera
-    can notice): the ink's ε against the target (ink_metric, recomputed here from ink.png and
-    target.png) is lower with the camera."""
+    """The same drawing, the same drawing time, open loop and replanned from the camera: the
+    ink's error against the target is lower with the camera, as a tone error (ink.png against
+    the tone the controller aims at) and as ε of the ink (ink_metric, recomputed here).
+
+    A 10 × 12 cm canvas and a 3 mm marker, so 20 s of drawing lays about the ink the target
+    asks for (on the default sheet it would take minutes); the simulated arm draws what the
+    plan says only up to its smoothing, tracking and pen lifts, and an open-loop plan's
+    belief of its ink does not know that."""
     data = yaml.safe_load(PROFILE.read_text())
-    data["backend"]["params"]["ink_width"] = 2 * data["pen"]["width"]
-    prof = tmp_path / "wide_pen.yaml"
+    data["canvas"] = {"width": 0.10, "height": 0.12}
+    data["pen"]["width"] = 0.003
+    prof = tmp_path / "marker.yaml"
     prof.write_text(yaml.safe_dump(data))
-    eps = {}
+    err, eps = {}, {}
     for fb in ("none", "camera"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = draw(prof, text="N", duration=10.0, coefficients=20, feedback=fb, out=tmp_path / fb)
+            res = draw(prof, text="N", duration=20.0, coefficients=20, feedback=fb, out=tmp_path / fb)
         s = res.summary
-        assert s["feedback"] == fb and s["duration"] == 10.0
-        ink, target = ink_of(res.out), 1.0 - cv2.imread(str(res.out / "target.png"), 0) / 255.0
+        assert s["feedback"] == fb and s["duration"] == 20.0 and s["warnings"] == []
+        err[fb] = tone_error(res.out, s["controller_params"]["darkest"])
+        ink, target = ink_of(res.out), 1.0 - cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
         b = Basis(s["coefficients"], (s["canvas"]["width"], s["canvas"]["height"]))
         eps[fb] = b.metric(b.phi_k(ink), b.phi_k(target))
         assert abs(eps[fb] - s["ink_metric"]) <= 0.03 * s["ink_metric"]
+    assert s["camera_feedback"]["observations"] >= 20  # every replan period of 1 s, and the end
+    assert err["camera"] < 0.95 * err["none"], err
     assert eps["camera"] < 0.95 * eps["none"], eps
