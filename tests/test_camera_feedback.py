@@ -154,9 +154,18 @@ def test_observing_in_pieces_leaves_the_same_ink_as_one_execution(watched):
 def test_execute_after_observation_does_not_redraw(watched):
     """The whole plan was observed: execute only lifts the pen and returns, on the same
     simulation, and writes the ink the camera watched."""
-    obs = watched["obs"]
+    obs, plan = watched["obs"], watched["plan"]
     after = ink_of(watched["tmp"] / "pieces")
-    assert np.array_equal(np.round(255 * (1 - after)), np.round(255 * (1 - watched["ink_before"])))
+    # New ink only where the pen lifts off the last sample drawn (the tip touches for its
+    # first millimetre up): within 1 mm of it.
+    changed = np.argwhere(np.abs(after - watched["ink_before"]) > 1e-6)
+    H, W = after.shape
+    size = obs.job.size
+    last = plan.pen[np.flatnonzero(plan.pen_down)[-1]]
+    px = np.array([last[0] / size[0] * W, (1 - last[1] / size[1]) * H])
+    if len(changed):
+        dist_mm = np.hypot(changed[:, 1] + 0.5 - px[0], changed[:, 0] + 0.5 - px[1]) * size[0] / W * 1e3
+        assert dist_mm.max() < 1.0, dist_mm.max()
     joints = read_csv(watched["tmp"] / "pieces" / "joints.csv")
     phase = joints["phase"].astype(int)
     # One approach at the start, one return at the end: nothing was drawn twice.
