@@ -128,13 +128,18 @@ class CameraObserver(Observer):
             self._stream(motion)
         self._record(xy, pen_down)
         t0 = time.perf_counter()
-        rgb, visible, _ = self.sim.camera_shot(self.p.camera.width, self.p.camera.height, self.box)
-        d, seen = self.rect.darkness(grey(rgb), visible)
+        d, seen = self.look()
         out = self._belief(d, seen, pen_down)
         self.observe_ms.append(1e3 * (time.perf_counter() - t0))
         if self.p.frames:
-            self.frames.append(rgb)  # animation.gif: what the camera read, each observation
+            self.frames.append(self.last_picture)  # animation.gif: what the camera read, each observation
         return out
+
+    def look(self) -> tuple[np.ndarray, np.ndarray]:
+        """One picture of the drawing area, rectified: (darkness, where the board is seen)."""
+        rgb, visible, _ = self.sim.camera_shot(self.p.camera.width, self.p.camera.height, self.box)
+        self.last_picture = rgb
+        return self.rect.darkness(grey(rgb), visible)
 
     def _belief(self, d: np.ndarray, seen: np.ndarray, pen_down) -> np.ndarray:
         """What the camera sees where it sees the board. Where the arm hides it (the pen's
