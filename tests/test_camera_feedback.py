@@ -200,6 +200,15 @@ def test_an_unreachable_canvas_is_refused_before_anything_moves(tmp_path):
     assert obs.world is None
 
 
+def test_a_camera_that_does_not_see_the_whole_area_is_refused():
+    backend, job, plan = make_job(camera={"eye": [0.05, -1.15, 0.62], "target": [0.74, -0.66, 0.25], "fov": 12})
+    obs = backend.observer(job, None)
+    with pytest.raises(PlanningError, match="not wholly in the camera's picture") as exc:
+        obs.observe(plan, 50)
+    assert "\n" not in str(exc.value)
+    assert obs.world is None and obs.chunks.done == 0  # nothing moved, the world is closed
+
+
 # -- the controller's feedback (the core's --feedback, from the ink branch) -----------------
 HAS_FEEDBACK = "feedback" in inspect.signature(draw).parameters
 

@@ -215,6 +215,14 @@ class CameraObserver(Observer):
         self.world = world
         self._finalizer = weakref.finalize(self, world.close)
         self.load_seconds = time.perf_counter() - wall0
+        try:
+            self._calibrate(world)
+        except BaseException:
+            self.close()
+            raise
+
+    def _calibrate(self, world: SimWorld) -> None:
+        job = self.job
         self.sim = Simulation(world, self.pipe, self.p, job, Motion([], self.pipe.dt, self.chunks.board,
                                                                     self.pipe.limits))
         self._xy = None
@@ -223,11 +231,12 @@ class CameraObserver(Observer):
         world.hide_unseen_base(c.width, c.height, view, proj)
         # Only the pixels around the drawing area are read out (a region of interest).
         corners = project(self.sim.area_corners(), view, proj, c.width, c.height)
+        if not ((corners >= 0).all() and (corners[:, 0] <= c.width).all() and (corners[:, 1] <= c.height).all()):
+            raise PlanningError(f"the drawing area is not wholly in the camera's picture (backend.params.camera: "
+                                f"eye {list(c.eye)}, target {list(c.target)}, fov {c.fov:g}); camera feedback "
+                                "needs to see all of it")
         u0, v0 = np.maximum(np.floor(corners.min(0)).astype(int) - ROI_MARGIN_PX, 0)
         u1, v1 = np.minimum(np.ceil(corners.max(0)).astype(int) + ROI_MARGIN_PX, (c.width, c.height))
-        if u1 - u0 < 8 or v1 - v0 < 8:
-            raise PlanningError(f"the drawing area is not in the camera's picture (backend.params.camera: eye "
-                                f"{tuple(c.eye)}, target {tuple(c.target)}); camera feedback needs to see it")
         self.box = (int(u0), int(v0), int(u1), int(v1))
         rgb, visible, corners = self.sim.camera_shot(c.width, c.height, self.box)
         self.rect = BoardRectifier(corners, job.size, float(grey(np.uint8([[INK_RGB]]))[0, 0]))
