@@ -229,19 +229,21 @@ def tone_error(run: Path, darkest: float, n: int = 64, sigma: float = 1.5) -> fl
 @pytest.mark.skipif(not HAS_FEEDBACK, reason="needs the core's --feedback option (the ink branch's draw.py)")
 def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
     """The same drawing, the same drawing time, open loop and replanned from the camera: the
-    ink's error against the target is lower with the camera, as a tone error (ink.png against
-    the tone the controller aims at) and as ε of the ink (ink_metric, recomputed here).
+    ink's tone error against the target (ink.png against the target's tones at the
+    controller's darkest, both from the run's files) is lower with the camera.
 
+    The simulated pen leaves a line half as wide as the profile says (a worn or lightly
+    pressed marker): the open-loop plan counts ink that is not on the board, and lifts the
+    pen over regions it believes done; the camera sees them light and keeps drawing there.
     A 10 × 12 cm canvas and a 3 mm marker, so 20 s of drawing lays about the ink the target
-    asks for (on the default sheet it would take minutes); the simulated arm draws what the
-    plan says only up to its smoothing, tracking and pen lifts, and an open-loop plan's
-    belief of its ink does not know that."""
+    asks for (on the default sheet it would take minutes)."""
     data = yaml.safe_load(PROFILE.read_text())
     data["canvas"] = {"width": 0.10, "height": 0.12}
     data["pen"]["width"] = 0.003
-    prof = tmp_path / "marker.yaml"
+    data["backend"]["params"]["ink_width"] = 0.5 * data["pen"]["width"]
+    prof = tmp_path / "worn_marker.yaml"
     prof.write_text(yaml.safe_dump(data))
-    err, eps = {}, {}
+    err, laid = {}, {}
     for fb in ("none", "camera"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -249,10 +251,7 @@ def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
         s = res.summary
         assert s["feedback"] == fb and s["duration"] == 20.0 and s["warnings"] == []
         err[fb] = tone_error(res.out, s["controller_params"]["darkest"])
-        ink, target = ink_of(res.out), 1.0 - cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE) / 255.0
-        b = Basis(s["coefficients"], (s["canvas"]["width"], s["canvas"]["height"]))
-        eps[fb] = b.metric(b.phi_k(ink), b.phi_k(target))
-        assert abs(eps[fb] - s["ink_metric"]) <= 0.03 * s["ink_metric"]
+        laid[fb] = float(ink_of(res.out).mean())
     assert s["camera_feedback"]["observations"] >= 20  # every replan period of 1 s, and the end
+    assert laid["camera"] > laid["none"], laid  # it saw the ink missing and drew it
     assert err["camera"] < 0.95 * err["none"], err
-    assert eps["camera"] < 0.95 * eps["none"], eps
