@@ -82,7 +82,7 @@ def watched(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("camera")
     backend, job, plan = make_job()
     execute(backend, job, plan, tmp / "once")
-    backend, job, plan = make_job()
+    backend, job, plan = make_job(frames=4)
     job.observer = obs = backend.observer(job, None)
     n_square = int(np.argmin(plan.pen_down))
     n_bar = len(plan.t) - int(np.argmax(plan.pen_down[::-1] == 0))
@@ -175,6 +175,11 @@ def test_execute_after_observation_does_not_redraw(watched):
     last = len(obs.results[-1].t)
     assert len(phase) == watched["ticks_before"] + last
     assert set(phase[-last:]) <= {PHASES.index("pen_up"), PHASES.index("return")}
+    # animation.gif: what the camera read, at 4 of the observations
+    from PIL import Image
+
+    with Image.open(watched["tmp"] / "pieces" / "animation.gif") as gif:
+        assert gif.n_frames == 4 and gif.size == obs.last_picture.shape[1::-1]
     cf = watched["ex"].summary["camera_feedback"]
     assert cf["observations"] == len(watched["cuts"]) and cf["pieces"] == len(obs.results)
     assert obs.world is None  # the simulation is closed once the run is written
