@@ -41,6 +41,7 @@ class ChunkPlanner:
         self.cur = -1  # the plan sample the arm rests at
         self.segments: list[Segment] = []
         self.xy_done: np.ndarray | None = None  # the smoothed path as carried out
+        self.h: float | None = None
 
     def check_canvas(self, size: tuple[float, float]) -> None:
         """Every point of a GRID × GRID grid over the canvas, on the board and at pen_lift,
@@ -69,7 +70,8 @@ class ChunkPlanner:
             self.xy_done = np.full((n, 2), np.nan)
         elif len(self.xy_done) < n:
             self.xy_done = np.vstack([self.xy_done, np.full((n - len(self.xy_done), 2), np.nan)])
-        self.h = float(np.median(np.diff(t))) if n > 1 else self.pipe.dt
+        if self.h is None:  # the plan's sample period (the same for every piece)
+            self.h = float(np.median(np.diff(t))) if n > 1 else self.pipe.dt
         pieces: list[tuple[str, np.ndarray, float, float | None]] = []
         i = self.done
         if not self.started and i < upto:
