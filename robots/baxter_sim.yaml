@@ -39,13 +39,16 @@ backend:
     position_gain: 1.0          # PyBullet's default gains lag ~10 mm; 1.0 tracks to ~0.1 mm
     velocity_gain: 1.0
     ink_reach: 0.001            # ink where the tip is within 1 mm of the board
+    # ink_width: 0.0002         # the line the simulated pen actually leaves, if not pen.width (a pen the
+                                # profile describes wrongly: what --feedback camera can notice)
     press_depth: 0.0005         # board surface 0.5 mm in front of the planned plane
     tip_stiffness: 4000.0       # felt tip, N/m: 0.5 mm press ≈ 2 N
     tip_damping: 90.0
     max_contact_force: 10.0     # N: larger forces are reported as warnings
     max_off_board: 0.03         # warn if the pen is off the board for > 3 % of the drawing
     frames: 0                   # > 0 writes animation.gif with that many frames
-    camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
+    # beside the right arm; --feedback camera replans from this camera's picture of the board
+    camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}
 canvas: {width: 0.25, height: 0.3}
 pen: {width: 0.00035, speed: 0.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
 draw:
