@@ -47,8 +47,8 @@ backend:
     max_contact_force: 10.0     # N: larger forces are reported as warnings
     max_off_board: 0.03         # warn if the pen is off the board for > 3 % of the drawing
     frames: 0                   # > 0 writes animation.gif with that many frames
-    # beside the right arm; --feedback camera replans from this camera's picture of the board
-    camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}
+    # the camera (beside the right arm) is also what --feedback camera replans from
+    camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
 canvas: {width: 0.25, height: 0.3}
 pen: {width: 0.00035, speed: 0.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
 draw:

@@ -90,14 +90,10 @@ def test_the_ink_is_where_the_simulated_tip_was(run):
     tr = read_csv(res.out / "trajectory.csv")
     H, W = ink.shape
     assert W == round(2 * SIZE[0] / s["pen_width"])  # drawing.png's resolution
-    # Distance of every inked pixel to the simulated path while drawing (its pen-down runs:
-    # a planner that lifts the pen travels without ink).
+    # Distance of every inked pixel to the simulated path while drawing.
     path = np.full((H, W), 255, np.uint8)
-    pts = np.round(np.stack([tr["x"] * W / SIZE[0], H - tr["y"] * W / SIZE[0]], 1)).astype(np.int32)
-    down = tr["pen"] > 0.5 if "pen" in tr else np.ones(len(pts), bool)
-    edges = np.flatnonzero(np.diff(np.r_[0, down.astype(int), 0]))
-    runs = [pts[a:b].reshape(-1, 1, 2) for a, b in zip(edges[::2], edges[1::2])]
-    cv2.polylines(path, runs, False, 0, 1)
+    pts = np.stack([tr["x"] * W / SIZE[0], H - tr["y"] * W / SIZE[0]], 1)
+    cv2.polylines(path, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, 0, 1)
     dist = cv2.distanceTransform((path > 0).astype(np.uint8), cv2.DIST_L2, 3)
     inked = ink < 128
     assert inked.mean() > 0.5 * s["ink_coverage"] > 0  # about what path length × pen width covers
