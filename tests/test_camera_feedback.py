@@ -241,10 +241,13 @@ def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
     pressed marker): the open-loop plan counts ink that is not on the board, and lifts the
     pen over regions it believes done; the camera sees them light and keeps drawing there.
     A 10 × 12 cm canvas and a 3 mm marker, so 20 s of drawing lays about the ink the target
-    asks for (on the default sheet it would take minutes)."""
+    asks for (on the default sheet it would take minutes). Lifts cost nothing here, so where
+    the pen goes down follows the belief of the ink; with Baxter's 1.2 s lift the pen stays
+    down through most gaps and the camera's gain shrinks to a few per cent (docs/baxter.md)."""
     data = yaml.safe_load(PROFILE.read_text())
     data["canvas"] = {"width": 0.10, "height": 0.12}
     data["pen"]["width"] = 0.003
+    data["pen"]["lift_seconds"] = 0.0
     data["backend"]["params"]["ink_width"] = 0.5 * data["pen"]["width"]
     prof = tmp_path / "worn_marker.yaml"
     prof.write_text(yaml.safe_dump(data))
