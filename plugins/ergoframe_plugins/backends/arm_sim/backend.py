@@ -6,7 +6,8 @@ wire, this one hands it to PyBullet's position control and steps the physics
 ``physics_substeps`` times per control tick; between ticks the joint servo follows the
 commanded state (q + q̇ τ + ½ q̈ τ²), as a joint controller interpolating its set-point does
 (simulation.py, in the world of world.py). The ink is what the simulated pen tip leaves where
-it touches the board (ink.py).
+it touches the board (ink.py). With ``--feedback camera`` the plan is carried out a replan
+period at a time and seen by the simulated camera (camera.py, chunks.py).
 """
 from __future__ import annotations
 
@@ -21,8 +22,10 @@ from ergoframe.interfaces import Backend
 from ..arm.backend import ArmBackend
 from ..arm.pipeline import ArmPipeline
 from ..arm.stream import StopRequest, StreamStopped, stop_on_signals
+from .camera import CameraObserver
 from .params import ArmSimParams, BaxterSimParams, CameraParams
 from .simulation import SimWarning, Simulation
+from .view import camera_view
 from .world import SimWorld, WorldConfig
 
 __all__ = ["ArmSimBackend", "ArmSimParams", "BaxterSimBackend", "BaxterSimParams", "CameraParams", "SimWarning"]
@@ -59,7 +62,17 @@ class ArmSimBackend(Backend):
                            board_margin=p.board_margin, board_thickness=p.board_thickness,
                            gravity=p.gravity, gui=p.gui)
 
+    def observer(self, job, run_dir) -> CameraObserver:
+        """The simulated camera for ``--feedback camera``: it carries out the plan as it is
+        handed over and sees the board (camera.py)."""
+        return CameraObserver(self, job)
+
     def execute(self, plan, job, run_dir):
+        obs = job.observer
+        if isinstance(obs, CameraObserver):
+            if obs.started:  # finish the drawing the camera has watched, on the same simulation
+                return obs.finish(plan, run_dir)
+            obs.close()
         p = self.params
         pipe = self.pipeline()
         t, xy = np.asarray(plan.t, float), np.asarray(plan.pen, float)
@@ -78,43 +91,6 @@ class ArmSimBackend(Backend):
             sim_wall = time.perf_counter() - wall0 - load_seconds
             camera = sim.camera_image(p.camera.width, p.camera.height)
         return sim.finish(res, t, xy, run_dir, camera, load_seconds, sim_wall)
-
-
-CAMERA_PROBE = (96, 72)  # px: the candidate views are compared at this size
-
-
-def camera_view(pipe: ArmPipeline, cam: CameraParams, board, world=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(eye, target, up) in the root frame: the profile's, or, where it gives none, the view
-    of the board from in front of it, at a distance that fits the board into ~70 % of the
-    field of view, leaning toward whichever side (toward the robot's base, away from it, to
-    either side, or none) shows most of the board past the arm in its start posture, where
-    it is when camera.png is taken (rendered small in ``world``; without one: toward the base)."""
-    up = pipe.to_root(cam.up, True)
-    Lx, Ly = board.size
-    centre = board.points(np.array([[Lx / 2, Ly / 2]]))[0]
-    target = pipe.to_root(cam.target) if cam.target is not None else centre
-    if cam.eye is not None:
-        return pipe.to_root(cam.eye), target, up
-    d = 0.5 * max(Lx, Ly * cam.width / cam.height) / np.tan(np.radians(cam.fov) / 2) / 0.7
-    r, u, n = board.T[:3, 0], board.T[:3, 1], board.T[:3, 2]
-    if abs(up @ n) > 0.95:  # a table-top board seen from above: the canvas's up is the picture's up
-        up = u
-    toward = pipe.base[:3, 3] - centre
-    toward = toward - n * (toward @ n)  # in the board's plane
-    toward = toward / np.linalg.norm(toward) if np.linalg.norm(toward) > 1e-6 else -u
-    side = np.cross(n, toward)
-    eyes = [centre + d * v / np.linalg.norm(v)
-            for v in (n + 0.6 * toward, n + 0.6 * side, n - 0.6 * side, n - 0.6 * toward, n)]
-    if world is None:
-        return eyes[0], target, up
-    world.reset_arm(pipe.start)
-    w, h = CAMERA_PROBE
-
-    def seen(eye) -> int:
-        view, proj = world.matrices(eye, target, up, cam.fov, w, h)
-        return int((world.render(w, h, view, proj)[1] == world.board).sum())
-
-    return max(eyes, key=seen), target, up
 
 
 class BaxterSimBackend(ArmSimBackend):

@@ -17,7 +17,7 @@ MIN_PHYSICS_RATE = 240.0  # Hz: below this PyBullet's contacts and servos get co
 class CameraParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
     eye: Optional[Vec3] = Field(None, description="camera position, base frame, m (null: in front of the "
-                                "board, to the side and above, seeing all of it)")
+                                "board, on the side that sees most of it past the arm; view.py)")
     target: Optional[Vec3] = Field(None, description="point the camera looks at, base frame, m (null: the board centre)")
     up: Vec3 = Field((0.0, 0.0, 1.0), description="camera up direction")
     fov: float = Field(38.0, gt=5.0, lt=150.0, description="vertical field of view, degrees")
@@ -45,6 +45,10 @@ class ArmSimParams(ArmParams):
     press_depth: float = Field(0.0005, ge=-0.05, le=0.005,
                                description="the simulated board surface lies this far in front of the planned "
                                "plane, m (negative: behind it, a board measured too close)")
+    ink_width: Optional[float] = Field(None, gt=0.0, le=0.02,
+                                       description="width of the line the simulated pen leaves, m (None: the "
+                                       "profile's pen.width); another value simulates a pen the profile "
+                                       "describes wrongly, which only feedback from the drawing can notice")
     tip_stiffness: float = Field(4000.0, gt=0.0, description="contact stiffness of the felt tip, N/m")
     tip_damping: float = Field(90.0, ge=0.0, description="contact damping of the felt tip, N·s/m")
     board_margin: float = Field(0.05, ge=0.0, le=1.0, description="board beyond the drawing area on each side, m")

@@ -22,7 +22,7 @@ from ..arm.planning import PHASES
 from ..arm.stream import StreamResult
 from .ink import InkGrid, ink_likeness, overlay
 from .params import ArmSimParams
-from .world import SimWorld, project
+from .world import SimWorld, crop_projection, project
 
 __all__ = ["Simulation", "SimWarning"]
 
@@ -40,7 +40,8 @@ class Simulation:
         self.size = job.size
         self.n = p.physics_substeps
         self.h = pipe.dt / self.n
-        self.ink = InkGrid(job.size, job.pen_width)
+        # The grid's resolution follows the profile's pen; the line is the pen's actual width.
+        self.ink = InkGrid(job.size, job.pen_width, line_width=p.ink_width)
         T = motion.board.T  # the canvas frame in the base frame, as plain tuples for send()
         self.canvas_origin, self.canvas_x, self.canvas_y, self.canvas_normal = (
             tuple(float(v) for v in T[:3, c]) for c in (3, 0, 1, 2))
@@ -55,8 +56,11 @@ class Simulation:
         self.step_height = array("d")
         self.other_links: set[str] = set()
         self.frames: list[np.ndarray] = []
-        total = len(motion.stacked()["t"])
-        self.frame_ticks = set(np.linspace(0, total - 1, p.frames).round().astype(int).tolist()) if p.frames else set()
+        # A motion solved piece by piece (camera feedback) comes without segments: its
+        # observer keeps one frame per observation instead.
+        total = len(motion.stacked()["t"]) if motion.segments else 0
+        self.frame_ticks = set(np.linspace(0, total - 1, p.frames).round().astype(int).tolist()) \
+            if p.frames and total else set()
 
     # -- one control tick ------------------------------------------------------------------
     def send(self, k, tk, q, qd, qdd, phase) -> None:
@@ -96,15 +100,30 @@ class Simulation:
                                                               / self.p.camera.width))))
 
     def camera_image(self, width: int, height: int) -> np.ndarray:
+        return self.camera_shot(width, height)[0]
+
+    def camera_shot(self, width: int, height: int, box: tuple[int, int, int, int] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The camera's RGB image with the ink on the board, where the board is seen (a bool
+        mask: the arm in front of it hides it), and the drawing area's corners in the image
+        (pixels; canvas top-left, top-right, bottom-right, bottom-left). ``box`` (u0, v0, u1,
+        v1): only those pixels of the width × height image, the same as a crop of it."""
         c = self.p.camera
         w = self.w
         eye, target, up = self.view
         view, proj = w.matrices(eye, target, up, c.fov, width, height)
+        if box is not None:
+            proj = crop_projection(proj, width, height, box)
+            width, height = box[2] - box[0], box[3] - box[1]
         rgb, seg = w.render(width, height, view, proj)
+        corners_px = project(self.area_corners(), view, proj, width, height)
+        return overlay(rgb, seg, w.board, self.ink.flush(), corners_px), seg == w.board, corners_px
+
+    def area_corners(self) -> np.ndarray:
+        """The drawing area's corners on the simulated surface, base frame: canvas top-left,
+        top-right, bottom-right, bottom-left."""
         Lx, Ly = self.size
-        corners = self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]),
-                                           self.p.press_depth)
-        return overlay(rgb, seg, w.board, self.ink.flush(), project(corners, view, proj, width, height))
+        return self.motion.board.points(np.array([[0.0, Ly], [Lx, Ly], [Lx, 0.0], [0.0, 0.0]]), self.p.press_depth)
 
     # -- after the stream ------------------------------------------------------------------
     def finish(self, res: StreamResult, t, xy, run_dir, camera: np.ndarray, load_seconds: float,
