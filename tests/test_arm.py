@@ -214,3 +214,39 @@ def test_the_old_baxter_backend_names_still_draw_with_one_deprecation_line(tmp_p
 def test_place_on_a_robot_that_is_no_arm_says_so_in_one_line():
     code, _, err = cli("place", "--robot", "canvas")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "cannot search a board placement" in err, err
+
+
+def test_the_camera_observer_works_on_another_arm(tmp_path):
+    """--feedback camera's observer on a 5-joint arm with a chosen camera view: the rectified
+    picture after the whole plan agrees with the simulated ink."""
+    import cv2
+
+    from ergoframe.basis import Basis
+    from ergoframe.interfaces import Job, Plan, Problem
+    from ergoframe.profile import build
+    from ergoframe.run import RunDir
+    from ergoframe.target import Target, render_text
+
+    prof = load_profile("so101_sim")
+    Lx, Ly = prof.size
+    s = np.linspace(0, 1, 300)
+    xy = np.c_[Lx * (0.3 + 0.4 * s), Ly * (0.3 + 0.4 * np.sin(3 * np.pi * s) ** 2)]  # one wavy stroke
+    t = np.arange(len(xy)) * 0.01
+    target = Target.from_grey(render_text("N", aspect=Lx / Ly), prof.size, "text:N", "auto")
+    basis = Basis(6, prof.size)
+    dyn = build("dynamics", "single_integrator", prof)
+    job = Job(profile=prof, target=target, problem=Problem(basis=basis, phik=target.phi_k(basis), duration=t[-1],
+                                                           dt=0.01, x0=xy[0].copy()),
+              controller="test", dynamics=dyn)
+    plan = Plan(t=t, x=xy.copy(), u=np.zeros_like(xy), pen=xy, pen_down=None)
+    backend = build("backend", prof.backend.name, prof)
+    job.observer = obs = backend.observer(job, None)
+    half = obs.observe(plan, len(t) // 2)
+    seen = obs.observe(plan, len(t))
+    assert 0 < half.sum() < seen.sum()
+    with RunDir(tmp_path / "run") as run:
+        backend.execute(plan, job, run)
+    ink = 1.0 - cv2.imread(str(tmp_path / "run" / "ink.png"), cv2.IMREAD_GRAYSCALE) / 255.0
+    ref = cv2.resize(ink, seen.shape[::-1], interpolation=cv2.INTER_AREA)
+    a, b = (cv2.GaussianBlur(x.astype(np.float32), (0, 0), 1.0) for x in (seen, ref))
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.9
