@@ -19,6 +19,7 @@ FLAGS = {
     "robot": "--robot", "image": "--image", "text": "--text", "sample": "--sample",
     "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
     "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed", "fit": "--fit",
+    "feedback": "--feedback", "ink": "--no-ink",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
     "run_dir": "RUN_DIR", "planners": "--planners", "drawing": "DRAWING", "figure": "--figure",
 }
@@ -80,6 +81,11 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
                    "cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 (that box, in "
                    "fractions of the image's width and height from its top-left corner)")
     d.add_argument("--seed", type=_int("--seed"), help="random seed (start direction)")
+    d.add_argument("--feedback", choices=("none", "computed", "camera"),
+                   help="what the controller replans from while it draws: none (open loop), computed (the ink "
+                   "model of the drawing so far; the default) or camera (the robot's camera, baxter_sim)")
+    d.add_argument("--no-ink", dest="ink", action="store_false", default=None,
+                   help="plan a point pen's time average as in the paper (no footprint, tone or pen lifts)")
     d.add_argument("--backend-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the profile's backend.params (YAML value), repeatable")
     if backend is not None:
@@ -249,7 +255,8 @@ def cmd_draw(a) -> int:
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
-                   contrast=a.contrast, seed=a.seed, fit=a.fit, backend_params=_backend_params(a), out=a.out,
+                   contrast=a.contrast, seed=a.seed, fit=a.fit, feedback=a.feedback, ink=a.ink,
+                   backend_params=_backend_params(a), out=a.out,
                    overwrite=a.overwrite, progress=update)
     finally:
         if bar is not None:

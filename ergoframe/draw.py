@@ -15,7 +15,8 @@ import numpy as np
 from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, IncompatibleError, PlanningError, UsageError, param
-from .interfaces import Job, Plan, Problem
+from .ink import ComputedObserver, Pen, with_footprint
+from .interfaces import Backend, Job, Plan, Problem
 from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
 from .target import Target, load_image, load_sample, render_text
@@ -80,6 +81,13 @@ def _fit_dynamics(profile: Profile, s: Settings) -> Settings:
     return s
 
 
+def _load(spec):
+    try:
+        return spec.load()
+    except Exception:
+        return None
+
+
 def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, float]:
     """Plan, timed, and check what came back: a Plan of the right shapes, finite throughout."""
     t0 = time.perf_counter()
@@ -99,12 +107,16 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         fit=None, backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
+         fit=None, feedback=None, ink=None, backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
          progress: Callable[[float], None] | None = None) -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went.
 
     ``fit``: how the image fits the canvas, ``contain``, ``cover`` or ``crop:x0,y0,x1,y1``
     (ergoframe.target.parse_fit; default the profile's ``draw.fit``).
+    ``ink``: plan the ink (pen footprint, tone, lifts; default the profile's ``draw.ink``);
+    ``feedback``: ``none``, ``computed`` or ``camera``, what a controller that replans
+    replans from (default the profile's ``draw.feedback``; a controller that does not replan
+    runs open loop, and asking it for feedback is an error).
     ``out`` is the run directory (default: a new one under ``ergoframe-runs/``); an earlier
     run there is replaced only with ``overwrite``, and a directory holding anything else never.
     """
@@ -115,17 +127,31 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
         profile.plugin_params("backend", profile.backend.name, backend_params,
                               overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
-                         controller=controller, dynamics=dynamics, seed=seed, fit=fit)
+                         controller=controller, dynamics=dynamics, seed=seed, fit=fit,
+                         feedback=feedback, ink=ink)
     if dynamics is None:
         s = _fit_dynamics(profile, s)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit)
 
-    return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey)
+    return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey,
+                 feedback_asked=feedback is not None)
+
+
+def _backends_with_camera() -> list[str]:
+    out = []
+    for name, spec in registry.specs("backend").items():
+        try:
+            cls = spec.load()
+        except Exception:
+            continue
+        if getattr(cls, "observer", None) is not Backend.observer:
+            out.append(name)
+    return out
 
 
 def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress,
-          original=None) -> Result:
+          original=None, feedback_asked: bool = True) -> Result:
     dyn = build("dynamics", s.dynamics, profile)
     ctl_cls = registry.load("controller", s.controller)
     why = ctl_cls.unsupported_reason(dyn)
@@ -143,10 +169,22 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     start = np.asarray(profile.draw.start, dtype=float) * np.asarray(profile.size)
     problem = Problem(basis=basis, phik=phik, duration=s.duration, dt=s.dt,
                       x0=dyn.initial_state(start), seed=s.seed, target=target.density)
+    pen = Pen.of(profile) if s.ink else None
+    if s.feedback != "none" and not (ctl_cls.replans and s.ink):
+        if feedback_asked:
+            why = "the ink model is off" if not s.ink else f"controller '{s.controller}' does not replan"
+            ok = [n for n, sp in registry.specs("controller").items() if getattr(_load(sp), "replans", False)]
+            raise UsageError(f"{param('feedback')} {s.feedback}: {why}; controllers that replan from the "
+                             f"ink: {', '.join(ok) or '(none installed)'}")
+        s = s.model_copy(update={"feedback": "none"})  # the profile's default, for a controller without it
+    if pen is not None:
+        # the controllers optimise the ink's metric (the pen's footprint); one that replans
+        # also gets the pen itself (lifts, tone) and the observer
+        problem = with_footprint(problem, pen.width) if not ctl_cls.replans else problem
+        if ctl_cls.replans:
+            problem.ink = pen
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,
               dynamics=dyn, seed=s.seed)
-
-    plan, plan_seconds = run_controller(ctl, problem, dyn, progress)
 
     unique = out is None  # a default name gets a -2, -3… suffix rather than meet another run
     if out is None:
@@ -154,6 +192,16 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
         tag = re.sub(r"[^A-Za-z0-9._-]+", "_", source.split(":", 1)[-1])[:24] or "drawing"
         out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{s.controller}"
     with RunDir(out, overwrite=overwrite, unique=unique) as run:
+        if s.feedback == "computed":
+            problem.observe = ComputedObserver(profile.size, pen.width).observe
+        elif s.feedback == "camera":
+            job.observer = backend.observer(job, run)
+            if job.observer is None:
+                have = _backends_with_camera()
+                raise UsageError(f"{param('feedback')} camera: backend '{profile.backend.name}' has no camera; "
+                                 f"backends that have one: {', '.join(have) or '(none installed)'}")
+            problem.observe = job.observer.observe
+        plan, plan_seconds = run_controller(ctl, problem, dyn, progress)
         execution = backend.execute(plan, job, run)
         summary = write_contract(run, job, plan, execution, s, plan_seconds, original=original)
     return Result(out=run.out, summary=summary.to_json(), record=summary)

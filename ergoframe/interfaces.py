@@ -29,7 +29,7 @@ from .linalg import discretise
 from .registry import PLUGIN_API_VERSION
 
 __all__ = ["NoParams", "Plugin", "PluginRef", "Dynamics", "Problem", "Plan", "Controller", "Execution", "Job",
-           "Backend", "Transport", "KIND_BASES", "PROFILE_QUANTITIES", "describe_validation", "quote"]
+           "Observer", "Backend", "Transport", "KIND_BASES", "PROFILE_QUANTITIES", "describe_validation", "quote"]
 
 # Profile-level quantities: a Params field with one of these names receives the profile's value
 # (at that dotted profile path) when the core builds the plugin from a profile, unless the
@@ -320,6 +320,13 @@ class Problem:
     # The density φ was made from (H × W, row 0 at the top, as Target.density), for planners
     # that work on the image itself rather than on φ_k; None when the caller has no image.
     target: np.ndarray | None = None
+    # The pen as the ink model sees it (ergoframe.ink.Pen: width, lift length); None: a point
+    # pen whose time average is the drawing (the paper's setting, `ergoframe reproduce`).
+    ink: Any = None
+    # Feedback: observe(plan, upto) carries out plan samples up to ``upto`` and returns the
+    # darkness seen on the canvas (Observer.observe); None: open loop. Controllers that
+    # replan (Controller.replans) call it every replan period with the plan so far.
+    observe: Callable[["Plan", int], np.ndarray] | None = None
 
     @property
     def size(self) -> tuple[float, float]:
@@ -366,6 +373,8 @@ class Controller(Plugin):
     """
 
     saturates: ClassVar[bool] = False
+    # Whether plan() uses Problem.ink (pen lifts from the ink laid) and Problem.observe.
+    replans: ClassVar[bool] = False
 
     @classmethod
     def unsupported_reason(cls, dynamics: Dynamics) -> str | None:
@@ -390,6 +399,9 @@ class Job:
     controller: str
     dynamics: Dynamics
     seed: int = 0
+    # The observer the backend made for ``--feedback camera`` (Backend.observer), so execute
+    # can finish the drawing on the same simulation the camera watched; None otherwise.
+    observer: Any = None
 
     @property
     def size(self) -> tuple[float, float]:
@@ -419,8 +431,24 @@ class Execution:
     seconds: float | None = None
 
 
+class Observer(ABC):
+    """Sees the drawing made so far. ``observe(plan, upto)`` carries out plan samples up to
+    index ``upto`` (it continues from where the previous call stopped: nothing already done is
+    done again) and returns the darkness of the ink seen on the canvas so far: a float array
+    H × W in [0, 1] (0 paper, 1 black), row 0 at the top of the canvas, covering exactly the
+    canvas rectangle (any resolution; the caller resizes)."""
+
+    @abstractmethod
+    def observe(self, plan: Plan, upto: int) -> np.ndarray:
+        ...
+
+
 class Backend(Plugin):
     """Turns a plan into motion of one embodiment and writes what it produces."""
+
+    def observer(self, job: Job, run_dir: Any) -> Observer | None:
+        """A camera on this embodiment, for ``--feedback camera``; None: it has none."""
+        return None
 
     @abstractmethod
     def execute(self, plan: Plan, job: Job, run_dir: Any) -> Execution:

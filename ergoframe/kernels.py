@@ -27,7 +27,8 @@ import numba
 import numpy as np
 
 __all__ = ["FAST", "as_plain", "BasisArrays", "FeedbackTerms", "Trig", "Border", "CfecLaw", "recurrence", "chebyshev",
-           "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient", "cfec_run", "barrier",
+           "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient", "cfec_run", "InkTerms",
+           "ink_run", "deposit", "splat_owed", "barrier",
            "mirror", "outside", "reflect_pen"]
 
 FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
@@ -272,6 +273,154 @@ def cfec_run(law, c, Lx, Ly, dt, state, acc, i0, i1, out):
         vx = -vx if flip else vx
         py, flip = mirror(py, 0.0, Ly)
         vy = -vy if flip else vy
+    state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+    return -1
+
+
+# -- ink-true CFEC ----------------------------------------------------------------------------
+class InkTerms(NamedTuple):
+    """What ink-true CFEC needs besides FeedbackTerms (ergoframe.ink): the ink grid and the pen
+    decision. Grid: H × W cells over the canvas, row 0 at the top; ``want`` the coverage the
+    target asks for per cell, ``per_m`` the coverage a metre of line adds to one cell (pen
+    width ÷ cell area). The pen goes down where the owed coverage want − cov is ≥ ``hi``
+    and up where it is < ``lo``; pen-up samples count in the time average with ``up_weight``."""
+
+    want: np.ndarray
+    per_m: float
+    hi: float
+    lo: float
+    up_weight: float
+
+
+@_leaf
+def splat_owed(want, cov, x, y, Lx, Ly, amount):
+    """Bilinear at canvas point (x, y): adds ``amount`` to cov (when nonzero) and returns
+    want − cov there (before the add)."""
+    H, W = cov.shape
+    fx = x / Lx * W - 0.5
+    fy = (Ly - y) / Ly * H - 0.5
+    c0 = int(math.floor(fx))
+    r0 = int(math.floor(fy))
+    ax = fx - c0
+    ay = fy - r0
+    owed = 0.0
+    for dr in range(2):
+        r = min(max(r0 + dr, 0), H - 1)
+        wr = ay if dr == 1 else 1.0 - ay
+        for dc in range(2):
+            c = min(max(c0 + dc, 0), W - 1)
+            w = wr * (ax if dc == 1 else 1.0 - ax)
+            owed += w * (want[r, c] - cov[r, c])
+            if amount != 0.0:
+                cov[r, c] += w * amount
+    return owed
+
+
+@_kernel
+def deposit(cov, x0, y0, x1, y1, Lx, Ly, per_m):
+    """The ink of a straight pen-down line (x0, y0) → (x1, y1) into the coverage grid cov:
+    ``per_m`` coverage per metre, spread bilinearly at points at most half a cell apart."""
+    H, W = cov.shape
+    L = math.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2)
+    n = max(1, int(math.ceil(L / (0.5 * min(Lx / W, Ly / H)))))
+    a = per_m * L / n
+    for j in range(n):
+        f = (j + 0.5) / n
+        splat_owed(cov, cov, x0 + f * (x1 - x0), y0 + f * (y1 - y0), Lx, Ly, a)
+
+
+@_kernel
+def deposit_path(cov, P, down, i0, i1, Lx, Ly, per_m):
+    """:func:`deposit` of every segment j−1 → j with both ends down, j in [max(i0, 1), i1)."""
+    for j in range(max(i0, 1), i1):
+        if down[j - 1] and down[j]:
+            deposit(cov, P[j - 1, 0], P[j - 1, 1], P[j, 0], P[j, 1], Lx, Ly, per_m)
+
+
+@_fast_kernel
+def ink_run(law, c, ink, Lx, Ly, dt, state, acc, vis, tw, cov, down, i0, i1, out):
+    """CFEC whose time average is the ink (:func:`cfec_run` with a pen that lifts).
+
+    ``acc`` += F_k(p)·dt for pen-down samples, ``vis`` += up_weight·F_k(p)·dt for pen-up
+    ones, ``tw`` = [pen-down time, weighted pen-up time]; the field uses
+    S_k = acc_k + vis_k − (tw0 + tw1) φ_k. After each step the pen state of the next sample is
+    decided from the owed coverage there (hysteresis ``hi``/``lo`` of InkTerms) and a pen-down
+    segment adds its ink to ``cov``. ``down[i0]`` is the pen state at the first step; steps
+    i0..i1-1 fill down[i0+1..i1]. Returns −1 or the first non-finite step."""
+    xs, us = out
+    order, u_max, gain, pen_speed, kick = law
+    phik, lam_h, inv_h, wx, wy = c
+    want, per_m, hi, lo, up_weight = ink
+    K = phik.shape[0]
+    T = Trig(np.empty((1, K)), np.empty((1, K)), np.empty((1, K)), np.empty((1, K)))
+    cx, sx, cy, sy = T.cx[0], T.sx[0], T.cy[0], T.sy[0]
+    syw = np.empty(K)
+    px, py, vx, vy = state[0], state[1], state[2], state[3]
+    n = down.shape[0]
+    for i in range(i0, i1):
+        xs[i, 0] = px; xs[i, 1] = py; xs[i, 2] = vx; xs[i, 3] = vy
+        chebyshev(wx[1] * px if K > 1 else 0.0, wy[1] * py if K > 1 else 0.0, K, T.cx, T.sx, T.cy, T.sy, 0)
+        pen = down[i]
+        if pen:
+            tw[0] += dt
+            wgt = dt
+        else:
+            tw[1] += up_weight * dt
+            wgt = up_weight * dt
+        t = tw[0] + tw[1]
+        for b in range(K):
+            syw[b] = sy[b] * wy[b]
+        bx = 0.0
+        by = 0.0
+        for a in range(K):
+            ca = cx[a]
+            gx = 0.0
+            gy = 0.0
+            for b in range(K):
+                f = ca * cy[b] * inv_h[a, b] * wgt
+                if pen:
+                    acc[a, b] += f
+                else:
+                    vis[a, b] += f
+                s = (acc[a, b] + vis[a, b] - t * phik[a, b]) * lam_h[a, b]
+                gx += s * cy[b]
+                gy += s * syw[b]
+            bx -= gx * sx[a] * wx[a]
+            by -= gy * ca
+        if order == 2:
+            g = gain if gain > 0.0 else math.sqrt(bx * bx + by * by) / pen_speed
+            bx += g * vx
+            by += g * vy
+        nb = math.sqrt(bx * bx + by * by)
+        if not math.isfinite(nb):
+            state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
+            return i
+        if i > 0 and nb > 1e-300:
+            ux = -u_max * bx / nb
+            uy = -u_max * by / nb
+        else:
+            ux = u_max * kick[0]
+            uy = u_max * kick[1]
+        us[i, 0] = ux; us[i, 1] = uy
+        ox, oy = px, py
+        if order == 1:
+            px += ux * dt
+            py += uy * dt
+        else:
+            px += vx * dt + 0.5 * ux * dt * dt
+            py += vy * dt + 0.5 * uy * dt * dt
+            vx += ux * dt
+            vy += uy * dt
+        px, flip = mirror(px, 0.0, Lx)
+        vx = -vx if flip else vx
+        py, flip = mirror(py, 0.0, Ly)
+        vy = -vy if flip else vy
+        if i + 1 < n:
+            owed = splat_owed(want, cov, px, py, Lx, Ly, 0.0)
+            nxt = owed >= lo if pen else owed >= hi
+            down[i + 1] = nxt
+            if pen and nxt:
+                deposit(cov, ox, oy, px, py, Lx, Ly, per_m)
     state[0] = px; state[1] = py; state[2] = vx; state[3] = vy
     return -1
 

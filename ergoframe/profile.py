@@ -95,6 +95,12 @@ class Pen(_Strict):
                            "given to every plugin parameter named pen_width")
     speed: Optional[float] = _ranged(*PEN_SPEED_RANGE, "the speed the pen draws at, m/s; "
                                      "given to every plugin parameter named pen_speed", None)
+    lift_seconds: float = Field(0.0, ge=0, le=60, allow_inf_nan=False, description=(
+        "machine time one pen lift costs (raise and lower, dwells included), seconds; "
+        "0: lifts are free (0 … 60)"))
+    machine_speed: Optional[float] = _ranged(*PEN_SPEED_RANGE, "the speed the machine draws at, m/s, when it "
+                                             "is not pen.speed (a plotter runs the planned path at its "
+                                             "feed); lift_seconds × this is the path a lift costs", None)
 
 
 class DrawDefaults(_Strict):
@@ -111,6 +117,11 @@ class DrawDefaults(_Strict):
                      "margins), cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 "
                      "(that box, fractions of the image's width and height from its top-left corner)")
     seed: int = Field(0, ge=0, le=MAX_SEED)
+    ink: bool = Field(True, description="plan the ink: the pen's footprint and tone, pen lifts where no ink is "
+                      "owed (false: the paper's point pen, one continuous stroke)")
+    feedback: Literal["none", "computed", "camera"] = Field(
+        "computed", description="what a replanning controller replans from: none (open loop), computed (the "
+        "ink model of the plan so far) or camera (the backend's camera)")
     start: tuple[float, float] = Field((0.5, 0.5), description="pen start, fractions of the canvas")
 
     @model_validator(mode="after")

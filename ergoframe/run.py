@@ -65,6 +65,9 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 
 # -- models --------------------------------------------------------------------------------
+FEEDBACKS = ("none", "computed", "camera")
+
+
 class Settings(BaseModel):
     """What a run was asked to do: the profile's draw defaults with the caller's overrides.
 
@@ -83,6 +86,11 @@ class Settings(BaseModel):
     fit: str = _q("how the image fitted the canvas: contain, cover or crop:x0,y0,x1,y1 (fractions of the "
                   "image's width and height from its top-left corner); contain in a run written before "
                   "this key", "-", "contain")
+    ink: bool = _q("the ink model was planned with (pen footprint, tone, pen lifts); false: the paper's "
+                   "point pen, and in a run written before this key", "-", False)
+    feedback: str = _q("what the plan was replanned from: none (open loop), computed (the ink model of "
+                       "the plan so far) or camera (the backend's camera); none in a run written before "
+                       "this key", "-", "none")
     controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
                                            default_factory=dict)
 
@@ -92,6 +100,13 @@ class Settings(BaseModel):
         from .target import fit_spec
 
         return fit_spec(value)
+
+    @field_validator("feedback")
+    @classmethod
+    def _feedback(cls, value: str) -> str:
+        if value not in FEEDBACKS:
+            raise ValueError(f"'{value}' is not a feedback; choose from {', '.join(FEEDBACKS)}")
+        return value
 
     @model_validator(mode="after")
     def _steps(self) -> "Settings":

@@ -5,6 +5,14 @@ First order (ṗ = u):  u = −u_max B / |B|.
 Second order (p̈ = u): u = −u_max (c v + B) / |c v + B|.
 The pen reflects at the canvas border. Each step costs O(K²); cos(kθ) and sin(kθ) for all
 k come from one cos/sin by the Chebyshev recurrence.
+
+Ink-true (when the problem has a pen, ``Problem.ink``; docs/design.md, "Ink"): the time
+average counts the ink — pen-down samples, with pen-up travel at ``pen_up_weight`` — against
+the coverage the target's tone asks for (ergoframe.ink), and the pen goes down only where
+that coverage is still owed under it (hysteresis). Every ``replan_period`` the strokes are
+tidied (a pen-up stretch or a stroke shorter than the pen's lift length is not worth a lift)
+and the belief of the drawing is reset from what the observer sees (``Problem.observe``).
+Without a pen it is the paper's controller, bit for bit.
 """
 from __future__ import annotations
 
@@ -15,7 +23,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
-from ergoframe.kernels import CfecLaw, FeedbackTerms, cfec_run
+from ergoframe.ink import InkGrid, coverage, footprint_factors
+from ergoframe.kernels import CfecLaw, FeedbackTerms, InkTerms, cfec_run, deposit_path, ink_run
 
 CHUNKS = 50  # progress granularity
 # Multiply-adds per compiled call at most (≈ 0.02–0.05 s): between calls Python sees Ctrl-C and
@@ -28,6 +37,7 @@ class CFEC(Controller):
 
     name = "cfec"
     saturates = True
+    replans = True
 
     class Params(BaseModel):
         model_config = ConfigDict(extra="forbid")
@@ -37,6 +47,26 @@ class CFEC(Controller):
         velocity_gain: float = Field(0.0, ge=0, description=(
             "second order: a fixed velocity gain c instead, 1/s (the published form; 0 = use "
             "pen_speed); the pen then settles near |B| / c, which depends on K"))
+        # ink-true drawing (used when the problem has a pen: ergoframe draw; not reproduce)
+        darkest: float = Field(0.85, gt=0, lt=1, description=(
+            "ink: the tone the darkest part of the target is drawn at (1 − e^(−c) of the coverage c "
+            "asked for); lighter parts in proportion to their density"))
+        pen_down_owed: float = Field(0.6, ge=0, description=(
+            "ink: the pen goes down where the coverage still owed under it is at least this many "
+            "lines' worth (one line across a cell of the ink grid = one)"))
+        pen_up_owed: float = Field(0.2, ge=0, description=(
+            "ink: the pen goes up where less than this many lines' worth is owed (hysteresis: "
+            "at most pen_down_owed)"))
+        pen_up_weight: float = Field(0.2, ge=0, le=1, description=(
+            "ink: the weight of pen-up travel in the time average (0: only ink counts; > 0 keeps "
+            "the pen moving on once what it hovers over is done)"))
+        min_stroke: float = Field(0.002, ge=0, description=(
+            "ink: strokes shorter than this, m, are not drawn (nor shorter than the pen's lift length)"))
+        min_gap: float = Field(0.001, ge=0, description=(
+            "ink: pen-up stretches shorter than this, m, are drawn through (nor shorter than the "
+            "pen's lift length), unless they cross white target"))
+        replan_period: float = Field(1.0, gt=0, description=(
+            "ink: seconds of drawing between replans from the observed ink"))
 
     # the keys these fields had (old → new), accepted for one release
     renamed_params: ClassVar[dict[str, str]] = {"cruise_speed": "pen_speed", "damping": "velocity_gain"}
@@ -49,6 +79,8 @@ class CFEC(Controller):
                 "integrator of a bounded control")
 
     def plan(self, problem, dynamics, progress=None):
+        if problem.ink is not None:
+            return self._plan_ink(problem, dynamics, progress)
         basis = problem.basis
         order = dynamics.integrator_order
         Lx, Ly = basis.size
@@ -77,3 +109,127 @@ class CFEC(Controller):
         us[N] = us[N - 1] if N > 0 else us[N]
         x = xs[:, : dynamics.n]
         return Plan(t=problem.times, x=x, u=us, pen=xs[:, :2].copy(), info={"order": order})
+
+    # -- ink-true --------------------------------------------------------------------------
+    def _plan_ink(self, problem, dynamics, progress=None):
+        p, pen = self.params, problem.ink
+        if p.pen_up_owed > p.pen_down_owed:
+            raise PlanningError(f"cfec: pen_up_owed ({p.pen_up_owed:g}) must not exceed pen_down_owed "
+                                f"({p.pen_down_owed:g})")
+        if problem.target is None:
+            raise PlanningError("cfec: drawing ink needs the target image (Problem.target)")
+        basis = problem.basis
+        order = dynamics.integrator_order
+        Lx, Ly = basis.size
+        N, dt = problem.steps, problem.dt
+        K = basis.K
+        grid = InkGrid(basis.size, pen.width)
+        want = coverage(p.darkest * np.clip(grid.resample(problem.target), 0.0, 1.0))
+        if not want.sum() > 0:
+            raise PlanningError("cfec: the target asks for no ink")
+        one_line = grid.per_m * np.sqrt(grid.cell_area)
+        hi, lo = p.pen_down_owed * one_line, p.pen_up_owed * one_line
+        g = footprint_factors(basis, pen.width)
+        Cx, Cy = basis.grid_tables(grid.shape[1], grid.shape[0])
+        phik = basis.phi_k(want, (Cx, Cy)) / g
+        inv_h = 1.0 / basis.h
+        terms = FeedbackTerms(np.ascontiguousarray(phik), basis.lam * g * g * inv_h, inv_h, basis.wx, basis.wy)
+        v_nom = float(dynamics.u_max) if order == 1 else p.pen_speed
+        ink = InkTerms(want, grid.per_m, hi, lo, p.pen_up_weight)
+
+        x0 = np.asarray(problem.x0, dtype=float)
+        state = np.zeros(4)
+        state[: len(x0)] = x0[:4]
+        xs = np.empty((N + 1, 4))
+        us = np.zeros((N + 1, 2))
+        down = np.zeros(N + 1, bool)
+        angle = np.random.default_rng(problem.seed).uniform(0, 2 * np.pi)
+        kick = np.array([np.cos(angle), np.sin(angle)])
+        law = CfecLaw(order, float(dynamics.u_max), p.velocity_gain, p.pen_speed, kick)
+        acc, vis, tw = np.zeros((K, K)), np.zeros((K, K)), np.zeros(2)
+        cov = grid.cov  # the belief: committed ink as observed, plus the pending run as planned
+        seen = np.zeros_like(cov)
+        owed0 = float(want[min(grid.shape[0] - 1, int((Ly - state[1]) / Ly * grid.shape[0])),
+                           min(grid.shape[1] - 1, int(state[0] / Lx * grid.shape[1]))])
+        down[0] = owed0 >= hi
+        lift = pen.lift_length
+        stroke_min, gap_min = max(p.min_stroke, lift), max(p.min_gap, lift)
+        period = max(1, int(round(p.replan_period / dt)))
+        scale = grid.cell_area / (v_nom * pen.width)  # coverage·area → pen-down seconds
+        committed, replans, done_at = 0, 0, None
+        plan = Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2], pen_down=down)
+        for i0 in range(0, N + 1, period):
+            i1 = min(N + 1, i0 + period)
+            bad = ink_run(law, terms, ink, Lx, Ly, dt, state, acc, vis, tw, cov, down, i0, i1, (xs, us))
+            if bad >= 0:
+                raise PlanningError(f"cfec: the feedback became non-finite at step {bad} "
+                                    f"(t = {bad * dt:.3f} s); check the target and the parameters")
+            if i1 <= N:
+                xs[i1] = state
+            last = N + 1 if i1 == N + 1 else i1
+            commit = _tidy(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
+            if problem.observe is not None:
+                dark = np.asarray(problem.observe(plan, commit), dtype=float)
+                seen = coverage(grid.resample(dark))
+                cov[:] = seen
+                deposit_path(cov, xs, down, commit, min(i1 + 1, N + 1), Lx, Ly, grid.per_m)
+                acc[:] = (Cx @ cov.T @ Cy.T) * (scale / g)
+                tw[0] = cov.sum() * scale
+                replans += 1
+            committed = commit
+            if progress is not None:
+                progress(i1 / (N + 1))
+            if order == 1 and i1 <= N and float((want - cov).max()) < lo:
+                done_at = i1  # nothing is owed anywhere: the pen rests, lifted
+                xs[i1:] = state
+                us[i1:] = 0.0
+                down[i1:] = False
+                break
+        if problem.observe is not None and committed < N + 1:
+            problem.observe(plan, N + 1)  # the observer carries out the rest (the camera's drawing)
+        us[N] = us[N - 1] if N > 0 else us[N]
+        info = {"order": order, "ink": True, "replans": replans, "lift_length_m": lift,
+                "finished_at_s": None if done_at is None else done_at * dt}
+        return Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2].copy(), info=info,
+                    pen_down=down.copy())
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _tidy(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
+    """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
+    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross white target,
+    then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
+    and is left alone (unless ``final``); returns where it starts (the new commit point)."""
+    if b - a < 2:
+        return a
+    seg = np.r_[0.0, np.hypot(*np.diff(xs[a:b, :2], axis=0).T)]
+    arc = np.cumsum(seg)
+    d = down[a:b]
+    H, W = want.shape
+    Lx, Ly = grid.size
+
+    def white(i, j):
+        x, y = xs[a + i : a + j, 0], xs[a + i : a + j, 1]
+        c = np.clip((x / Lx * W).astype(int), 0, W - 1)
+        r = np.clip(((Ly - y) / Ly * H).astype(int), 0, H - 1)
+        return bool((want[r, c] <= 0).any())
+
+    runs = _runs(~d)
+    for i, j in runs:
+        closed_left = i > 0 or a > 0
+        if closed_left and j < b - a and arc[j] - arc[max(i - 1, 0)] < gap_min and not white(i, j):
+            d[i:j] = True
+    runs = _runs(d)
+    for k, (i, j) in enumerate(runs):
+        if (j < b - a or final) and arc[j - 1] - arc[i] < stroke_min:
+            if j == b - a and not final:
+                continue
+            d[i:j] = False
+    if final:
+        return b
+    change = np.flatnonzero(d[1:] != d[:-1])
+    return a + (int(change[-1]) + 1 if len(change) else 0)

@@ -1,0 +1,151 @@
+"""The ink a pen leaves: footprint, coverage and tone (issue 13; docs/design.md, docs/glossary.md).
+
+Coverage. A line of width w and length ℓ inside a region of area A covers ℓ·w/A of it when
+nothing overlaps: its *coverage* c. Many lines laid down independently of each other overlap
+at random, so a point of paper stays white with probability exp(−c) (Poisson), and the
+region's darkness, the *tone* the eye sees, is
+
+    tone = 1 − exp(−c),   c = −ln(1 − tone).
+
+Tone follows coverage at first (tone ≈ c for small c) and saturates: every further line adds
+less darkness, and black is never reached. A drawing that should show tone T(x) needs
+coverage −ln(1 − T(x)) there — the darker, the more than proportional.
+
+The grid. :class:`InkGrid` holds c(x) on cells over the canvas (row 0 at the top), at least
+one pen width wide, at most :data:`GRID_WIDTH_PX` across; a pen-down segment adds
+width × length ÷ cell area to the cells it crosses (bilinear), so the pen's width is in the
+model and a pen twice as wide needs half the path for the same tone.
+
+The footprint in the metric. The ink of a path is the path convolved with the pen's footprint
+(a disc of diameter w), so its Fourier coefficients are the path's times the footprint's,
+ĝ_k = 2 J1(ρ_k)/ρ_k with ρ_k = (w/2)·|ω_k|. ε of the ink is Σ Λ_k (ĝ_k c_k − φ_k)² =
+Σ Λ_k ĝ_k² (c_k − φ_k/ĝ_k)²: :func:`with_footprint` gives any controller that metric by
+changing Λ_k and φ_k only (a point pen, w = 0, changes nothing).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from scipy.special import j1
+
+from .basis import Basis
+from .interfaces import Observer, Plan, Problem
+from .kernels import deposit_path
+
+__all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "footprint_factors", "with_footprint", "Pen",
+           "InkGrid", "ComputedObserver", "ink_darkness"]
+
+TONE_MAX = 0.999  # darkness read back as coverage at most −ln(1 − 0.999) ≈ 6.9
+GRID_WIDTH_PX = 192  # cells across the canvas at most: the scale the pen decision sees
+MIN_FOOTPRINT = 0.05  # ĝ_k below this (a pen as wide as the wavelength) is taken as this
+
+
+def tone(c):
+    """Darkness of paper with coverage c of randomly overlapping lines: 1 − exp(−c)."""
+    return -np.expm1(-np.asarray(c, dtype=float))
+
+
+def coverage(t):
+    """The coverage that shows tone t (inverse of :func:`tone`), t clipped to [0, TONE_MAX]."""
+    return -np.log1p(-np.clip(np.asarray(t, dtype=float), 0.0, TONE_MAX))
+
+
+def footprint_factors(basis: Basis, width: float) -> np.ndarray:
+    """ĝ_k of a disc footprint of diameter ``width`` (K × K, 1 at k = 0)."""
+    rho = 0.5 * float(width) * np.hypot(basis.wx[:, None], basis.wy[None, :])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.where(rho > 1e-12, 2.0 * j1(rho) / np.where(rho > 1e-12, rho, 1.0), 1.0)
+    return np.maximum(g, MIN_FOOTPRINT)
+
+
+def with_footprint(problem: Problem, width: float) -> Problem:
+    """``problem`` whose ergodic metric is that of the ink (see the module docstring): a copy
+    of the basis with Λ_k ĝ_k² and φ_k / ĝ_k. Unchanged for width 0."""
+    if width <= 0:
+        return problem
+    g = footprint_factors(problem.basis, width)
+    basis = copy.copy(problem.basis)
+    basis.lam = problem.basis.lam * g * g
+    return replace(problem, basis=basis, phik=problem.phik / g)
+
+
+@dataclass(frozen=True)
+class Pen:
+    """The pen as the ink model sees it (from the profile's ``pen`` section).
+
+    ``width``: the line it leaves, m. ``lift_length``: the pen-down path the machine draws in
+    the time one lift (raise and lower) costs, m — ``pen.lift_seconds`` × the machine's drawing
+    speed; a pen-up stretch or a stroke shorter than this is not worth a lift (docs/glossary.md).
+    """
+
+    width: float
+    lift_length: float = 0.0
+
+    @classmethod
+    def of(cls, profile) -> "Pen":
+        p = profile.pen
+        speed = p.machine_speed if p.machine_speed is not None else (p.speed or 0.0)
+        return cls(width=float(p.width), lift_length=float(p.lift_seconds) * float(speed))
+
+
+class InkGrid:
+    """Coverage c on cells over a canvas of ``size`` (row 0 at the top)."""
+
+    def __init__(self, size: tuple[float, float], width: float, width_px: int | None = None):
+        Lx, Ly = map(float, size)
+        W = width_px or int(np.clip(round(Lx / max(width, 1e-9)), 16, GRID_WIDTH_PX))
+        H = max(1, round(W * Ly / Lx))
+        self.size, self.width = (Lx, Ly), float(width)
+        self.cov = np.zeros((H, W))
+        self.cell_area = (Lx / W) * (Ly / H)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.cov.shape
+
+    @property
+    def per_m(self) -> float:
+        """Coverage one metre of line adds to one cell."""
+        return self.width / self.cell_area
+
+    def add(self, xy: np.ndarray, down: np.ndarray | None, i0: int = 0, i1: int | None = None) -> None:
+        """The ink of samples [i0, i1) of a path (segments j−1 → j with both ends down)."""
+        xy = np.ascontiguousarray(xy[:, :2], dtype=float)
+        d = np.ones(len(xy), bool) if down is None else np.asarray(down, bool)
+        deposit_path(self.cov, xy, d, int(i0), len(xy) if i1 is None else int(i1), *self.size, self.per_m)
+
+    def darkness(self) -> np.ndarray:
+        return tone(self.cov)
+
+    def resample(self, image: np.ndarray) -> np.ndarray:
+        """An image over the canvas (any resolution) on this grid's cells (area average)."""
+        H, W = self.shape
+        a = np.asarray(image, dtype=np.float64)
+        if a.shape == (H, W):
+            return a.copy()
+        interp = cv2.INTER_AREA if a.shape[1] >= W else cv2.INTER_LINEAR
+        return cv2.resize(a, (W, H), interpolation=interp)
+
+
+class ComputedObserver(Observer):
+    """``--feedback computed``: the ink model of the plan so far (Paul's computational feedback).
+    Each call adds the ink of the samples since the previous call."""
+
+    def __init__(self, size, width: float, width_px: int | None = None):
+        self.grid = InkGrid(size, width, width_px)
+        self.done = 0
+
+    def observe(self, plan: Plan, upto: int) -> np.ndarray:
+        self.grid.add(plan.pen, plan.pen_down, self.done, upto)
+        self.done = max(self.done, int(upto))
+        return self.grid.darkness()
+
+
+def ink_darkness(xy, down, size, width: float, width_px: int | None = None) -> np.ndarray:
+    """The ink model's darkness of a whole path (H × W, row 0 at the top)."""
+    g = InkGrid(size, width, width_px)
+    g.add(np.asarray(xy, dtype=float), down)
+    return g.darkness()
