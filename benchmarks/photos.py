@@ -35,6 +35,15 @@ step, the density today, peak 1):
 
 Writes OUT/<image>/<mapping>/ (run directories: drawing.png, target.png),
 OUT/<image>/lifted_q<q>.png (the re-inked drawings), OUT/photos.md and OUT/photos.json.
+
+Before and after the ink model (docs/photos.md, section 4):
+
+    python benchmarks/photos.py --before-after --out ink-runs [--robots canvas,plotter]
+
+draws every gallery image with each profile's defaults twice, ``before`` as main drew it until
+the ink model (``ink: false``: the paper's point pen, one stroke, open loop) and ``after`` with
+today's defaults (ink model, pen lifts, computed feedback), and writes OUT/<robot>/<image>/
+{before,after}/ (run directories) and OUT/ink.md, OUT/ink.json.
 """
 from __future__ import annotations
 
@@ -160,8 +169,58 @@ def scored(t, xy, down, size, pen_width, image) -> dict:
                                  "ink_coverage", "pen_lifts")}
 
 
+def before_after(out: Path, robots: list[str], images: list[str]) -> None:
+    rows = []
+    for robot in robots:
+        profile = load_profile(robot)
+        for name in images:
+            path = gallery.path(name)
+            grey = load_image(path)
+            tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit)
+            row: dict = {"robot": robot, "image": name}
+            for when, ink in (("before", False), ("after", True)):
+                s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,
+                                     dynamics=None, seed=None, fit=None, ink=ink,
+                                     feedback=None if ink else "none")
+                t0 = time.perf_counter()
+                res = _draw(profile, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,
+                            feedback_asked=False)
+                wall = time.perf_counter() - t0
+                card = res.summary["scorecard"]
+                row[when] = {k: card[k] for k in ("structure_256", "ssim_64", "pen_lifts", "ink_coverage",
+                                                  "robot_seconds", "pen_down_length_m")}
+                row[when]["plan_seconds"] = res.summary["plan_seconds"]
+                row[when]["wall_seconds"] = wall
+            rows.append(row)
+            b, a = row["before"], row["after"]
+            print(f"{robot:8s} {name:18s} structure {b['structure_256']:.3f} -> {a['structure_256']:.3f}  "
+                  f"ssim {b['ssim_64']:.3f} -> {a['ssim_64']:.3f}  lifts {a['pen_lifts']}  "
+                  f"robot {b['robot_seconds']:.0f} -> {a['robot_seconds']:.0f} s  plan {a['plan_seconds']:.1f} s",
+                  flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ink.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    lines = ["| robot | image | structure before → after | ssim_64 before → after | lifts | "
+             "robot s before → after |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        b, a = r["before"], r["after"]
+        lines.append(f"| {r['robot']} | {r['image']} | {b['structure_256']:.2f} → {a['structure_256']:.2f} | "
+                     f"{b['ssim_64']:.2f} → {a['ssim_64']:.2f} | {a['pen_lifts']} | "
+                     f"{b['robot_seconds']:.0f} → {a['robot_seconds']:.0f} |")
+    for robot in robots:
+        rr = [r for r in rows if r["robot"] == robot]
+        up = sum(r["after"]["structure_256"] > r["before"]["structure_256"] for r in rr)
+        lines.append(f"\n{robot}: structure up on {up}/{len(rr)}; median after "
+                     f"{np.median([r['after']['structure_256'] for r in rr]):.2f}, before "
+                     f"{np.median([r['before']['structure_256'] for r in rr]):.2f}; median plan "
+                     f"{np.median([r['after']['plan_seconds'] for r in rr]):.1f} s")
+    (out / "ink.md").write_text("\n".join(lines) + "\n")
+    print((out / "ink.md").read_text())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before-after", action="store_true", help="the ink model's before/after table")
+    ap.add_argument("--robots", default="canvas,plotter")
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--robot", default="canvas")
     ap.add_argument("--images", default=",".join(gallery.names()))
@@ -171,6 +230,8 @@ def main() -> None:
     ap.add_argument("--min-gap", type=float, default=0.001, help="m")
     ap.add_argument("--mappings", default=",".join(MAPPINGS))
     a = ap.parse_args()
+    if a.before_after:
+        return before_after(a.out, [r for r in a.robots.split(",") if r], [n for n in a.images.split(",") if n])
     profile = load_profile(a.robot)
     size, pw = profile.size, profile.pen.width
     s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,

@@ -363,8 +363,9 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
             progress(cell.key)
         t0 = time.perf_counter()
         # overwrite: a cell's directory is reproduce's own; one holding anything else is still refused
+        # the paper's setting: a point pen, one continuous stroke, open loop (no ink model)
         res = draw(robot, controller=cell.controller, dynamics=cell.dynamics, duration=duration,
-                   out=runs_dir / cell.key, overwrite=True, **grid.images[cell.image])
+                   out=runs_dir / cell.key, overwrite=True, ink=False, feedback="none", **grid.images[cell.image])
         runs[cell.key] = res.run
         if progress:
             progress(f"{cell.key}: ε = {res.run.summary.metric_final:.3g} in {time.perf_counter() - t0:.1f} s")

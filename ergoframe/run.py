@@ -66,6 +66,7 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 # -- models --------------------------------------------------------------------------------
 FEEDBACKS = ("none", "computed", "camera")
+LATER_KEYS = ("ink", "feedback")  # keys a summary of this schema version may lack (their defaults apply)
 
 
 class Settings(BaseModel):
@@ -207,7 +208,8 @@ def summary_schema() -> dict[str, Any]:
     :data:`SCHEMA_PATH`; regenerate that file with ``write_schema()`` when the model changes)."""
     schema = Summary.model_json_schema(mode="serialization")
     # Required: every key the writer always writes (export's keys only when exporting).
-    schema["required"] = [k for k in schema["properties"] if not k.startswith("export")]
+    # ink and feedback are newer than schema version 1: a run without them is still valid.
+    schema["required"] = [k for k in schema["properties"] if not k.startswith("export") and k not in LATER_KEYS]
     doc = (__doc__ or "").split("``summary.json`` is described", 1)[1]
     unit_rule = doc[doc.index("Units:"):].strip()
     schema["description"] = " ".join(f"{schema.get('description', '')} {unit_rule}".replace("``", "'").split())
@@ -705,6 +707,8 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "pen_width": job.pen_width,
         "seed": settings.seed,
         "fit": settings.fit,
+        "ink": settings.ink,
+        "feedback": settings.feedback,
         "metric_final": metric_final,
         "metric_uniform": basis.metric(basis.phi_k(np.ones_like(target.density)), phik),
         "likeness": likeness(xy_u, target.density, size),

@@ -8,7 +8,7 @@ description: Ideal pen on paper (no robot); the planned pen path is the drawing.
 backend:
   name: canvas
 canvas: {width: 0.18, height: 0.20}   # metres
-pen: {width: 0.00025, speed: 0.75}    # 0.25 mm fineliner at 0.75 m/s
+pen: {width: 0.00025, speed: 0.75}    # 0.25 mm fineliner at 0.75 m/s; an ideal pen lifts for free
 draw:
   controller: cfec
   dynamics: single_integrator

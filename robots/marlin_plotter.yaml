@@ -29,7 +29,8 @@ backend:
     comment: ";"
     max_deviation: 0.1
 canvas: {width: 0.18, height: 0.20}   # metres; fitted 1:1 inside the margins
-pen: {width: 0.0004, speed: 0.34}    # m/s of planned path
+pen: {width: 0.0004, speed: 0.34, lift_seconds: 0.4, machine_speed: 0.05}    # m/s of planned path
+# lift_seconds: the two 50 ms dwells + the 0.3 s of Z moves; machine_speed: draw_feed (3000 mm/min)
 draw:
   controller: cfec
   dynamics: single_integrator

@@ -28,7 +28,9 @@ backend:
     comment: ";"
     max_deviation: 0.1             # mm
 canvas: {width: 0.19, height: 0.277}   # metres: the sheet inside the margins, drawn 1:1
-pen: {width: 0.0004, speed: 0.45}     # 0.4 mm fineliner; m/s of planned path (not the plotter's speed)
+pen: {width: 0.0004, speed: 0.45, lift_seconds: 0.3, machine_speed: 0.0667}  # 0.4 mm fineliner; m/s of planned path (not the plotter's speed)
+# lift_seconds: pen_up_dwell + pen_down_dwell; machine_speed: draw_feed (4000 mm/min). A lift costs
+# the time the plotter draws 2 cm in, so the planner draws through shorter pen-up stretches.
 draw:
   controller: cfec
   dynamics: single_integrator
