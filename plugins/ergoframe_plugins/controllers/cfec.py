@@ -16,6 +16,7 @@ Without a pen it is the paper's controller, bit for bit.
 """
 from __future__ import annotations
 
+import time
 from typing import ClassVar
 
 import numpy as np
@@ -65,6 +66,9 @@ class CFEC(Controller):
         min_gap: float = Field(0.001, ge=0, description=(
             "ink: pen-up stretches shorter than this, m, are drawn through (nor shorter than the "
             "pen's lift length), unless they cross white target"))
+        ink_budget: float = Field(1.0, gt=0, description=(
+            "ink: the coverage asked for at most, as a share of what the pen lays in the whole duration "
+            "at full speed (the darkest tone is lowered to fit)"))
         replan_period: float = Field(1.0, gt=0, description=(
             "ink: seconds of drawing between replans from the observed ink"))
 
@@ -124,7 +128,13 @@ class CFEC(Controller):
         N, dt = problem.steps, problem.dt
         K = basis.K
         grid = InkGrid(basis.size, pen.width)
-        want = coverage(p.darkest * np.clip(grid.resample(problem.target), 0.0, 1.0))
+        density = np.clip(grid.resample(problem.target), 0.0, 1.0)
+        # Ask for no more ink than the time can lay (pen-down at full speed throughout): the
+        # darkest tone is lowered until the coverage asked for fits that budget, so the tones
+        # stay in proportion instead of the dark half eating all the time.
+        budget = float(dynamics.u_max if order == 1 else p.pen_speed) * problem.duration * pen.width \
+            / grid.cell_area * p.ink_budget
+        want = _fit_budget(density, p.darkest, budget)
         if not want.sum() > 0:
             raise PlanningError("cfec: the target asks for no ink")
         one_line = grid.per_m * np.sqrt(grid.cell_area)
@@ -153,19 +163,25 @@ class CFEC(Controller):
                            min(grid.shape[1] - 1, int(state[0] / Lx * grid.shape[1]))])
         down[0] = owed0 >= hi
         lift = pen.lift_length
-        stroke_min, gap_min = max(p.min_stroke, lift), max(p.min_gap, lift)
+        # A pen-up stretch shorter than the lift length is drawn through, so there are at most
+        # (pen-up path) / lift length lifts: their time is at most the pen-up travel's at the
+        # machine's speed. Strokes only need min_stroke: what they draw is still owed.
+        stroke_min, gap_min = p.min_stroke, max(p.min_gap, lift)
         period = max(1, int(round(p.replan_period / dt)))
         scale = grid.cell_area / (v_nom * pen.width)  # coverage·area → pen-down seconds
         committed, replans, done_at = 0, 0, None
         plan = Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2], pen_down=down)
+        timings = []  # (seconds planning the period, seconds replanning after it)
         for i0 in range(0, N + 1, period):
             i1 = min(N + 1, i0 + period)
+            t0 = time.perf_counter()
             bad = ink_run(law, terms, ink, Lx, Ly, dt, state, acc, vis, tw, cov, down, i0, i1, (xs, us))
             if bad >= 0:
                 raise PlanningError(f"cfec: the feedback became non-finite at step {bad} "
                                     f"(t = {bad * dt:.3f} s); check the target and the parameters")
             if i1 <= N:
                 xs[i1] = state
+            t1 = time.perf_counter()
             last = N + 1 if i1 == N + 1 else i1
             commit = _tidy(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
             if problem.observe is not None:
@@ -177,6 +193,7 @@ class CFEC(Controller):
                 tw[0] = cov.sum() * scale
                 replans += 1
             committed = commit
+            timings.append((t1 - t0, time.perf_counter() - t1))
             if progress is not None:
                 progress(i1 / (N + 1))
             if order == 1 and i1 <= N and float((want - cov).max()) < lo:
@@ -188,10 +205,26 @@ class CFEC(Controller):
         if problem.observe is not None and committed < N + 1:
             problem.observe(plan, N + 1)  # the observer carries out the rest (the camera's drawing)
         us[N] = us[N - 1] if N > 0 else us[N]
-        info = {"order": order, "ink": True, "replans": replans, "lift_length_m": lift,
-                "finished_at_s": None if done_at is None else done_at * dt}
+        tm = np.array(timings).reshape(-1, 2)
+        info = {"order": order, "ink": True, "replans": replans, "replan_period_s": period * dt,
+                "lift_length_m": lift, "finished_at_s": None if done_at is None else done_at * dt,
+                "median_period_plan_s": float(np.median(tm[:, 0])), "median_replan_s": float(np.median(tm[:, 1]))}
         return Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2].copy(), info=info,
                     pen_down=down.copy())
+
+
+def _fit_budget(density: np.ndarray, darkest: float, budget: float) -> np.ndarray:
+    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget."""
+    def total(beta):
+        return float(coverage(beta * density).sum())
+
+    if total(darkest) <= budget:
+        return coverage(darkest * density)
+    lo, hi = 0.0, darkest
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if total(mid) <= budget else (lo, mid)
+    return coverage(lo * density)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
