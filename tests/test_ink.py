@@ -1,0 +1,248 @@
+"""The ink model (ergoframe.ink) and ink-true CFEC: tone of overlapping lines, the pen's width,
+pen lifts, feedback from the drawing so far (issue 13)."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from ergoframe import render
+from ergoframe.basis import Basis
+from ergoframe.draw import draw
+from ergoframe.ink import (ComputedObserver, InkGrid, Pen, coverage, footprint_factors, ink_darkness, tone,
+                           with_footprint)
+from ergoframe.interfaces import Observer, Problem
+from ergoframe.profile import build, load_profile
+from ergoframe.target import Target
+
+
+# -- the tone model --------------------------------------------------------------------------
+def test_tone_and_coverage_are_inverse():
+    t = np.linspace(0, 0.99, 50)
+    assert np.allclose(tone(coverage(t)), t)
+    assert tone(0.0) == 0.0 and np.isclose(tone(1.0), 1 - np.exp(-1))
+
+
+@pytest.mark.parametrize("c", [0.3, 1.0, 2.5])
+def test_random_lines_darken_as_one_minus_exp_of_coverage(c):
+    """Opaque lines (render.ink, as the scorecard draws them) dropped at random with coverage c
+    (length × width ÷ area) leave 1 − e^(−c) of the paper dark: saturating, not linear in c."""
+    rng = np.random.default_rng(1)
+    L, w, px = 0.04, 0.0004, 800  # the pen 8 px wide
+    one = render.ink(np.array([[0.01, 0.02], [0.03, 0.02]]), (L, L), w, px)  # one line: its real width
+    w_eff = (1 - one / 255.0).sum() * (L / px) ** 2 / 0.02
+    inner = slice(px // 4, 3 * px // 4)  # lines start anywhere on the canvas; judge the middle
+    seg = 0.004
+    n = int(round(c * L * L / (w_eff * seg)))
+    xy = []
+    for _ in range(n):
+        p = rng.uniform(0, L, 2)
+        a = rng.uniform(0, np.pi)
+        xy += [p, p + seg * np.array([np.cos(a), np.sin(a)])]
+    xy = np.array(xy)
+    # one stroke per line: a pen-up sample after each
+    path = np.repeat(xy, [1, 2] * n, axis=0)
+    pd = np.tile([True, True, False], n)
+    ink = render.ink(path, (L, L), w, px, pen_down=pd)
+    dark = float((1 - ink[inner, inner] / 255.0).mean())
+    assert abs(dark - tone(c)) < 0.05, (dark, tone(c))
+    if c > 2:
+        assert dark < 0.8 * c  # far from linear
+
+
+def test_grid_keeps_the_ink_of_a_path():
+    g = InkGrid((0.1, 0.08), 0.0005)
+    t = np.linspace(0, 6, 400)
+    xy = np.c_[0.05 + 0.03 * np.cos(t), 0.04 + 0.02 * np.sin(2 * t)]
+    g.add(xy, None)
+    length = np.hypot(*np.diff(xy, axis=0).T).sum()
+    assert np.isclose(g.cov.sum() * g.cell_area, length * 0.0005, rtol=1e-9)
+    down = np.ones(len(xy), bool)
+    down[100:200] = False  # pen up: no ink along those segments
+    h = InkGrid((0.1, 0.08), 0.0005)
+    h.add(xy, down)
+    inked = np.hypot(*np.diff(xy, axis=0).T)[down[1:] & down[:-1]].sum()
+    assert np.isclose(h.cov.sum() * h.cell_area, inked * 0.0005, rtol=1e-9)
+
+
+def test_footprint_factors():
+    b = Basis(50, (0.2, 0.2))
+    assert with_footprint(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.0).basis is b
+    g = footprint_factors(b, 0.004)
+    assert g[0, 0] == 1.0 and np.all(np.diff(g[:20, 0]) < 0) and g.min() > 0
+    assert np.all(footprint_factors(b, 0.0002) > 0.99)  # a fine pen is nearly a point
+    p = with_footprint(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.004)
+    assert np.allclose(p.basis.lam, b.lam * g * g) and np.allclose(p.phik, 1.0 / g)
+    assert p.basis is not b and np.array_equal(b.lam, Basis(50, (0.2, 0.2)).lam)  # the original untouched
+
+
+# -- ink-true CFEC on a small canvas -----------------------------------------------------------
+SIZE = (0.05, 0.05)
+
+
+def _disc_target():
+    yy, xx = np.mgrid[0:256, 0:256]
+    grey = np.where((xx - 128) ** 2 + (yy - 128) ** 2 < 80 ** 2, 0.3, 1.0)
+    grey[100:150, 60:200] = 0.0
+    return Target.from_grey(grey, SIZE, "disc")
+
+
+def _plan(width, observe=None, duration=20.0, target=None):
+    prof = load_profile("canvas")
+    dyn = build("dynamics", "single_integrator", prof)
+    ctl = build("controller", "cfec", prof)
+    tgt = target or _disc_target()
+    basis = Basis(30, SIZE)
+    pb = Problem(basis=basis, phik=tgt.phi_k(basis), duration=duration, dt=0.002,
+                 x0=dyn.initial_state(np.array([0.025, 0.025])), target=tgt.density, ink=Pen(width=width))
+    pb.observe = observe
+    return ctl.plan(pb, dyn), tgt
+
+
+def _inked_length(plan):
+    d = plan.pen_down
+    return float(np.hypot(*np.diff(plan.pen, axis=0).T)[d[1:] & d[:-1]].sum())
+
+
+def _tone_error(dark, tgt, width):
+    g = InkGrid(SIZE, width)
+    return float(np.abs(dark - 0.85 * g.resample(tgt.density)).mean())
+
+
+def test_a_pen_twice_as_wide_leaves_less_path_for_the_same_tone():
+    thin, tgt = _plan(0.00025)
+    wide, _ = _plan(0.0005)
+    w = InkGrid(SIZE, 0.00025).shape[1]  # the same grid for both
+    d_thin = ink_darkness(thin.pen, thin.pen_down, SIZE, 0.00025, w)
+    d_wide = ink_darkness(wide.pen, wide.pen_down, SIZE, 0.0005, w)
+    assert _inked_length(wide) < 0.65 * _inked_length(thin)
+    assert abs(d_wide.mean() - d_thin.mean()) < 0.03
+
+
+def test_computed_feedback_reduces_the_ink_error_against_open_loop():
+    width = 0.00025
+    closed, tgt = _plan(width, ComputedObserver(SIZE, width).observe)
+    opened, _ = _plan(width, None)
+    err = [_tone_error(ink_darkness(p.pen, p.pen_down, SIZE, width, InkGrid(SIZE, width).shape[1]), tgt, width)
+           for p in (closed, opened)]
+    assert closed.info["replans"] > 10 and opened.info["replans"] == 0
+    assert err[0] < err[1], err
+
+
+class _FaintPen(Observer):
+    """A pen that leaves half the ink the model says: what a camera would see."""
+
+    def __init__(self, width):
+        self.model = ComputedObserver(SIZE, width)
+
+    def observe(self, plan, upto):
+        return tone(0.5 * coverage(self.model.observe(plan, upto)))
+
+
+def test_observed_feedback_makes_up_for_a_faint_pen():
+    width = 0.00025
+    closed, tgt = _plan(width, _FaintPen(width).observe)
+    opened, _ = _plan(width, None)
+    n = InkGrid(SIZE, width).shape[1]
+
+    def seen(p):  # the faint pen's real ink
+        return tone(0.5 * coverage(ink_darkness(p.pen, p.pen_down, SIZE, width, n)))
+
+    assert _tone_error(seen(closed), tgt, width) < 0.7 * _tone_error(seen(opened), tgt, width)
+    assert _inked_length(closed) > 1.3 * _inked_length(opened)  # it drew more to make up
+
+
+def test_observer_is_called_with_the_plan_so_far_and_finishes_it():
+    width = 0.00025
+    calls = []
+    obs = ComputedObserver(SIZE, width)
+
+    def observe(plan, upto):
+        calls.append(upto)
+        return obs.observe(plan, upto)
+
+    plan, _ = _plan(width, observe, duration=5.0)
+    assert calls == sorted(calls) and calls[-1] == len(plan.t)
+    final = ink_darkness(plan.pen, plan.pen_down, SIZE, width)
+    assert np.allclose(obs.grid.darkness(), final)
+
+
+# -- through draw ------------------------------------------------------------------------------
+def _grey_background_portrait(path):
+    """A face on a mid-grey studio background (not removed by the auto contrast step)."""
+    g = np.full((400, 320), 0.45)
+    cv2.ellipse(g, (160, 140), (95, 70), 0, 180, 360, 0.12, -1)  # hair
+    cv2.rectangle(g, (40, 330), (280, 400), 0.2, -1)  # jacket
+    cv2.ellipse(g, (160, 200), (80, 105), 0, 0, 360, 0.88, -1)  # face
+    for x in (128, 192):
+        cv2.ellipse(g, (x, 180), (15, 8), 0, 0, 360, 0.1, -1)  # eyes
+    cv2.line(g, (160, 190), (152, 240), 0.35, 4)  # nose
+    cv2.ellipse(g, (160, 262), (28, 9), 0, 0, 360, 0.2, -1)  # mouth
+    cv2.imwrite(str(path), np.round(g * 255).astype(np.uint8))
+
+
+STRUCTURE_BOUND = 0.2  # measured 0.26 (ink) against 0.11 (the point pen of main) at 40 s
+
+
+def test_a_portrait_on_a_mid_grey_background_keeps_its_structure(tmp_path, check_run):
+    img = tmp_path / "portrait.png"
+    _grey_background_portrait(img)
+    res = draw("canvas", image=img, duration=40, out=tmp_path / "run")
+    card = res.summary["scorecard"]
+    assert card["structure_256"] > STRUCTURE_BOUND, card["structure_256"]
+    assert res.summary["ink"] is True and res.summary["feedback"] == "computed"
+    assert card["pen_lifts"] > 10
+    check_run(res.out)
+    old = draw("canvas", image=img, duration=40, ink=False, out=tmp_path / "old").summary["scorecard"]
+    assert old["structure_256"] < STRUCTURE_BOUND  # the point pen's scribble does not reach it
+
+
+def _ink_on_white(run):
+    target = cv2.imread(str(run / "target.png"), cv2.IMREAD_GRAYSCALE)
+    ink = cv2.imread(str(run / "drawing.png"), cv2.IMREAD_GRAYSCALE)
+    white = cv2.resize((target == 255).astype(np.uint8), ink.shape[::-1], interpolation=cv2.INTER_NEAREST)
+    summary = json.loads((run / "summary.json").read_text())
+    px = 0.002 / (summary["canvas"]["width"] / ink.shape[1])  # 2 mm: a step and the pen's half width
+    white = cv2.erode(white, np.ones((2 * round(px) + 1,) * 2, np.uint8)).astype(bool)
+    return int((ink[white] < 128).sum()), int(white.sum())
+
+
+def test_with_lifts_no_ink_falls_where_the_target_is_white(tmp_path):
+    res = draw("canvas", text="N", duration=20, out=tmp_path / "ink")
+    dark, white = _ink_on_white(res.out)
+    assert white > 100_000 and dark == 0
+    old = draw("canvas", text="N", duration=20, ink=False, out=tmp_path / "old")
+    assert _ink_on_white(old.out)[0] > 1000  # one continuous stroke crosses the white
+
+
+def test_fit_contain_margins_get_no_ink(tmp_path):
+    img = tmp_path / "wide.png"
+    _grey_background_portrait(img)
+    wide = cv2.resize(cv2.imread(str(img), 0), (640, 240))
+    cv2.imwrite(str(img), wide)  # wider than the canvas: white margins above and below
+    res = draw("canvas", image=img, duration=20, fit="contain", out=tmp_path / "run")
+    assert _ink_on_white(res.out)[0] == 0
+
+
+def test_other_controllers_draw_with_the_footprint_and_no_feedback(tmp_path):
+    res = draw("canvas", text="N", controller="eisac", duration=2, out=tmp_path / "e")
+    assert res.summary["ink"] is True and res.summary["feedback"] == "none"
+
+
+def test_feedback_errors_are_one_line(run_cli, tmp_path):
+    code, out, err = run_cli("draw", "--text", "N", "--duration", "1", "--feedback", "camera",
+                             "--out", tmp_path / "c")
+    assert code != 0 and "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    assert "--feedback" in line and "canvas" in line and "has no camera" in line
+    assert not (tmp_path / "c").exists()
+    code, out, err = run_cli("draw", "--text", "N", "--duration", "1", "--controller", "eisac",
+                             "--feedback", "computed", "--out", tmp_path / "e")
+    assert code != 0 and "does not replan" in err and "cfec" in err
+
+
+def test_reproduce_setting_ignores_the_ink_model(tmp_path):
+    """--no-ink gives the paper's controller: one continuous stroke, no replans."""
+    res = draw("canvas", text="N", duration=5, ink=False, out=tmp_path / "p")
+    assert res.summary["ink"] is False and res.summary["feedback"] == "none"
+    assert "replans" not in res.summary["plan_info"] and res.summary["scorecard"]["pen_lifts"] == 0
