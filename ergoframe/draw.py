@@ -15,7 +15,7 @@ import numpy as np
 from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, IncompatibleError, PlanningError, UsageError, param
-from .ink import ComputedObserver, Pen, with_footprint
+from .ink import ComputedObserver, Pen, with_ink_metric
 from .interfaces import Backend, Job, Plan, Problem
 from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
@@ -180,7 +180,7 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     if pen is not None:
         # the controllers optimise the ink's metric (the pen's footprint); one that replans
         # also gets the pen itself (lifts, tone) and the observer
-        problem = with_footprint(problem, pen.width) if not ctl_cls.replans else problem
+        problem = with_ink_metric(problem, pen.width) if not ctl_cls.replans else problem
         if ctl_cls.replans:
             problem.ink = pen
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,

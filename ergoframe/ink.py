@@ -18,8 +18,8 @@ model and a pen twice as wide needs half the path for the same tone.
 
 The footprint in the metric. The ink of a path is the path convolved with the pen's footprint
 (a disc of diameter w), so its Fourier coefficients are the path's times the footprint's,
-ĝ_k = 2 J1(ρ_k)/ρ_k with ρ_k = (w/2)·|ω_k|. ε of the ink is Σ Λ_k (ĝ_k c_k − φ_k)² =
-Σ Λ_k ĝ_k² (c_k − φ_k/ĝ_k)²: :func:`with_footprint` gives any controller that metric by
+ĝ_k = 2 J1(ρ_k)/ρ_k (:func:`disc_factor`) with ρ_k = (w/2)·|ω_k|. ε of the ink is Σ Λ_k (ĝ_k c_k − φ_k)² =
+Σ Λ_k ĝ_k² (c_k − φ_k/ĝ_k)²: :func:`with_ink_metric` gives any controller that metric by
 changing Λ_k and φ_k only (a point pen, w = 0, changes nothing).
 """
 from __future__ import annotations
@@ -29,13 +29,12 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
-from scipy.special import j1
 
 from .basis import Basis
 from .interfaces import Observer, Plan, Problem
 from .kernels import deposit_path
 
-__all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "footprint_factors", "with_footprint", "Pen",
+__all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "disc_factor", "footprint_factors", "with_ink_metric", "Pen",
            "InkGrid", "ComputedObserver", "ink_darkness"]
 
 TONE_MAX = 0.999  # darkness read back as coverage at most −ln(1 − 0.999) ≈ 6.9
@@ -53,15 +52,24 @@ def coverage(t):
     return -np.log1p(-np.clip(np.asarray(t, dtype=float), 0.0, TONE_MAX))
 
 
+def disc_factor(rho: np.ndarray, nodes: int = 48) -> np.ndarray:
+    """2 J1(ρ)/ρ, the mean of cos(ω·x) over a disc of radius r at ρ = r|ω|: (2/π) ∫ √(1−s²) cos(ρs) ds
+    over [−1, 1] by Gauss–Chebyshev quadrature of the second kind (exact to 1e-12 for ρ < 30;
+    numpy only: the core does not import scipy)."""
+    i = np.arange(1, nodes + 1)
+    s = np.cos(i * np.pi / (nodes + 1))
+    w = np.pi / (nodes + 1) * np.sin(i * np.pi / (nodes + 1)) ** 2
+    rho = np.asarray(rho, dtype=float)
+    return (2.0 / np.pi) * np.tensordot(np.cos(rho[..., None] * s), w, axes=([-1], [0]))
+
+
 def footprint_factors(basis: Basis, width: float) -> np.ndarray:
     """ĝ_k of a disc footprint of diameter ``width`` (K × K, 1 at k = 0)."""
     rho = 0.5 * float(width) * np.hypot(basis.wx[:, None], basis.wy[None, :])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        g = np.where(rho > 1e-12, 2.0 * j1(rho) / np.where(rho > 1e-12, rho, 1.0), 1.0)
-    return np.maximum(g, MIN_FOOTPRINT)
+    return np.maximum(disc_factor(rho), MIN_FOOTPRINT)
 
 
-def with_footprint(problem: Problem, width: float) -> Problem:
+def with_ink_metric(problem: Problem, width: float) -> Problem:
     """``problem`` whose ergodic metric is that of the ink (see the module docstring): a copy
     of the basis with Λ_k ĝ_k² and φ_k / ĝ_k. Unchanged for width 0."""
     if width <= 0:

@@ -10,7 +10,7 @@ from ergoframe import render
 from ergoframe.basis import Basis
 from ergoframe.draw import draw
 from ergoframe.ink import (ComputedObserver, InkGrid, Pen, coverage, footprint_factors, ink_darkness, tone,
-                           with_footprint)
+                           with_ink_metric)
 from ergoframe.interfaces import Observer, Problem
 from ergoframe.profile import build, load_profile
 from ergoframe.target import Target
@@ -67,11 +67,11 @@ def test_grid_keeps_the_ink_of_a_path():
 
 def test_footprint_factors():
     b = Basis(50, (0.2, 0.2))
-    assert with_footprint(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.0).basis is b
+    assert with_ink_metric(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.0).basis is b
     g = footprint_factors(b, 0.004)
     assert g[0, 0] == 1.0 and np.all(np.diff(g[:20, 0]) < 0) and g.min() > 0
     assert np.all(footprint_factors(b, 0.0002) > 0.99)  # a fine pen is nearly a point
-    p = with_footprint(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.004)
+    p = with_ink_metric(Problem(b, np.ones((50, 50)), 1.0, 0.1, np.zeros(2)), 0.004)
     assert np.allclose(p.basis.lam, b.lam * g * g) and np.allclose(p.phik, 1.0 / g)
     assert p.basis is not b and np.array_equal(b.lam, Basis(50, (0.2, 0.2)).lam)  # the original untouched
 

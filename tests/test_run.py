@@ -94,7 +94,9 @@ def test_summary_carries_the_scorecard_against_the_original(run_dir):
     again = scorecard(read_run(run_dir), render_text("N", aspect=0.18 / 0.2), coefficients=10)
     for key in ("metric", "ssim_64", "structure_256", "pen_down_length_m", "ink_fraction"):
         assert card[key] == pytest.approx(again[key], rel=1e-3, abs=1e-6), key
-    assert Run.open(run_dir).summary.scorecard.strokes == 1
+    # the ink model lifts the pen (issue 13): strokes, one lift between each two
+    card = Run.open(run_dir).summary.scorecard
+    assert card.strokes >= 1 and card.pen_lifts == card.strokes - 1
 
 
 def test_backend_keys_are_kept(tmp_path):
@@ -110,10 +112,11 @@ def test_open_reads_the_run_through_the_model(run_dir):
     assert isinstance(run.summary, Summary)
     assert run.summary.controller == "cfec" and run.size == (0.18, 0.2)
     assert run.settings == Settings(controller="cfec", dynamics=run.summary.dynamics, duration=2.0,
-                                    dt=run.summary.dt, coefficients=10, seed=0,
+                                    dt=run.summary.dt, coefficients=10, seed=0, ink=True, feedback="computed",
                                     controller_params=run.summary.controller_params)
     tr = run.trajectory()
-    assert tr.xy.shape == (run.summary.samples, 2) and tr.pen_down is None
+    # the ink model's pen lifts: trajectory.csv carries the pen column
+    assert tr.xy.shape == (run.summary.samples, 2) and tr.pen_down is not None and len(tr.pen_down) == len(tr.t)
     t, eps = run.metric()
     assert eps[-1] == pytest.approx(run.summary.metric_final, rel=1e-6)
     assert run.density().shape[1] == 512

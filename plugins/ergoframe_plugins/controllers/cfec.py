@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
-from ergoframe.ink import InkGrid, coverage, footprint_factors
+from ergoframe.ink import InkGrid, coverage, footprint_factors, tone
 from ergoframe.kernels import CfecLaw, FeedbackTerms, InkTerms, cfec_run, deposit_path, ink_run
 
 CHUNKS = 50  # progress granularity
@@ -134,11 +134,12 @@ class CFEC(Controller):
         # stay in proportion instead of the dark half eating all the time.
         budget = float(dynamics.u_max if order == 1 else p.pen_speed) * problem.duration * pen.width \
             / grid.cell_area * p.ink_budget
-        want = _fit_budget(density, p.darkest, budget)
-        if not want.sum() > 0:
-            raise PlanningError("cfec: the target asks for no ink")
         one_line = grid.per_m * np.sqrt(grid.cell_area)
         hi, lo = p.pen_down_owed * one_line, p.pen_up_owed * one_line
+        # ... but the darkest part always asks for the pen (a short drawing draws it first)
+        want = _fit_budget(density, p.darkest, budget, floor=min(p.darkest, float(tone(2.0 * hi))))
+        if not want.sum() > 0:
+            raise PlanningError("cfec: the target asks for no ink")
         g = footprint_factors(basis, pen.width)
         Cx, Cy = basis.grid_tables(grid.shape[1], grid.shape[0])
         phik = basis.phi_k(want, (Cx, Cy)) / g
@@ -213,8 +214,9 @@ class CFEC(Controller):
                     pen_down=down.copy())
 
 
-def _fit_budget(density: np.ndarray, darkest: float, budget: float) -> np.ndarray:
-    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget."""
+def _fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0) -> np.ndarray:
+    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget, but
+    at least ``floor``."""
     def total(beta):
         return float(coverage(beta * density).sum())
 
@@ -224,7 +226,7 @@ def _fit_budget(density: np.ndarray, darkest: float, budget: float) -> np.ndarra
     for _ in range(40):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if total(mid) <= budget else (lo, mid)
-    return coverage(lo * density)
+    return coverage(max(lo, floor) * density)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
