@@ -168,7 +168,9 @@ def check_path(prog: Program, planned_machine: np.ndarray, deviation: float) -> 
 @pytest.fixture(scope="module", params=sorted(SHIPPED))
 def plotter_run(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / request.param
-    res = draw(request.param, text="N", duration=6, dt=0.002, coefficients=12, out=out)
+    # one continuous stroke (the paper's point pen): these tests check the path's G-code vertex by
+    # vertex; G-code with the ink model's pen lifts is checked in test_ink.py
+    res = draw(request.param, text="N", duration=6, dt=0.002, coefficients=12, ink=False, out=out)
     return request.param, res
 
 

@@ -246,3 +246,38 @@ def test_reproduce_setting_ignores_the_ink_model(tmp_path):
     res = draw("canvas", text="N", duration=5, ink=False, out=tmp_path / "p")
     assert res.summary["ink"] is False and res.summary["feedback"] == "none"
     assert "replans" not in res.summary["plan_info"] and res.summary["scorecard"]["pen_lifts"] == 0
+
+
+def test_plotter_gcode_and_svg_carry_the_lifts(tmp_path):
+    """The lifts reach the machine: the G-code (run through pygcode, as test_gcode does) draws
+    one polyline per planned stroke and the SVG has one path per stroke; no pen-up stretch
+    shorter than the plotter's lift length (0.3 s at 4000 mm/min = 2 cm) is lifted over unless
+    it crosses white."""
+    from ergoframe_plugins.backends.gcode import GcodeBackend
+    from test_gcode import run_gcode, svg_strokes
+
+    res = draw("plotter", text="N", duration=10, out=tmp_path / "p")
+    s = res.summary
+    prof = load_profile("plotter")
+    prog = run_gcode((res.out / "drawing.gcode").read_text(), GcodeBackend(**prof.backend.params).params)
+    ups = [e for e in prog.pen_events if e[1] == "up"]
+    assert s["scorecard"]["pen_lifts"] >= 3
+    assert len(prog.strokes()) == s["scorecard"]["strokes"] and len(ups) >= s["scorecard"]["pen_lifts"]
+    svg = next(res.out.glob("*.svg"))
+    assert len(svg_strokes(svg)[0]) == s["scorecard"]["strokes"]
+    assert s["plan_info"]["lift_length_m"] == pytest.approx(0.3 * 0.0667)
+    from ergoframe.run import read_csv
+
+    tr = read_csv(res.out / "trajectory.csv")
+    xy, down = np.c_[tr["x"], tr["y"]], tr["pen"] > 0.5
+    target = cv2.imread(str(res.out / "target.png"), cv2.IMREAD_GRAYSCALE)
+    H, W = target.shape
+    Lx, Ly = prof.size
+    on_white = target[np.clip(((Ly - xy[:, 1]) / Ly * H).astype(int), 0, H - 1),
+                      np.clip((xy[:, 0] / Lx * W).astype(int), 0, W - 1)] == 255
+    seg = np.r_[0.0, np.hypot(*np.diff(xy, axis=0).T)]
+    e = np.flatnonzero(np.diff(np.r_[0, (~down).astype(int), 0]))
+    gaps = [(a, b) for a, b in zip(e[::2], e[1::2]) if a > 0 and b < len(down)]  # between two strokes
+    assert len(gaps) >= s["scorecard"]["pen_lifts"] >= 3
+    short = [(a, b) for a, b in gaps if seg[a:b + 1].sum() < 0.3 * 0.0667 and not on_white[a:b].any()]
+    assert not short
