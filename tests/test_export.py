@@ -28,7 +28,8 @@ except ImportError:  # tests/ imported as a package
 def canvas_run(tmp_path_factory):
     """A small drawing on the ideal canvas (18 × 20 cm)."""
     out = tmp_path_factory.mktemp("runs") / "letter"
-    return draw("canvas", text="E", duration=6, dt=0.002, coefficients=12, out=out).out
+    # one continuous stroke (the point pen): the export is checked vertex by vertex as one polyline
+    return draw("canvas", text="E", duration=6, dt=0.002, coefficients=12, ink=False, out=out).out
 
 
 def _xy(run: Path) -> np.ndarray:

@@ -330,7 +330,9 @@ def test_cli_compare_writes_figure_and_tables(tmp_path):
         for key in ("metric", "ssim_64", "structure_256", "plan_seconds", "strokes", "pen_lifts", "robot_seconds"):
             assert row[key] is not None, key
         assert row["robot_seconds"] == pytest.approx(10.0)  # the canvas: the drawing time itself
-    assert rows["cfec"]["pen_lifts"] == 0 and rows["classic"]["pen_lifts"] == rows["classic"]["strokes"] - 1 > 10
+    # both lift the pen (cfec since the ink model, issue 13)
+    for name in ("cfec", "classic"):
+        assert rows[name]["pen_lifts"] == rows[name]["strokes"] - 1 > 10
     md = (out / "compare.md").read_text()
     assert "| classic |" in md and "| cfec |" in md and "| classic |" in r.stdout
     assert (out / "compare.png").stat().st_size > 30_000
