@@ -121,9 +121,11 @@ class InkGrid:
 
     def add(self, xy: np.ndarray, down: np.ndarray | None, i0: int = 0, i1: int | None = None) -> None:
         """The ink of samples [i0, i1) of a path (segments j−1 → j with both ends down)."""
-        xy = np.ascontiguousarray(xy[:, :2], dtype=float)
-        d = np.ones(len(xy), bool) if down is None else np.asarray(down, bool)
-        deposit_path(self.cov, xy, d, int(i0), len(xy) if i1 is None else int(i1), *self.size, self.per_m)
+        i1 = len(xy) if i1 is None else int(i1)
+        a = max(int(i0) - 1, 0)  # only the samples needed: a replan must not cost the whole plan
+        part = np.ascontiguousarray(xy[a:i1, :2], dtype=float)
+        d = np.ones(len(part), bool) if down is None else np.ascontiguousarray(down[a:i1], dtype=bool)
+        deposit_path(self.cov, part, d, int(i0) - a, len(part), *self.size, self.per_m)
 
     def darkness(self) -> np.ndarray:
         return tone(self.cov)

@@ -253,12 +253,16 @@ def _tidy(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
         r = np.clip(((Ly - y) / Ly * H).astype(int), 0, H - 1)
         return bool((want[r, c] <= 0).any())
 
-    runs = _runs(~d)
+    # a first run that goes on from before a was committed as it is: left alone
+    keep = int(np.argmax(d != d[0])) if (a > 0 and down[a - 1] == d[0]) and (d != d[0]).any() else 0
+    if a > 0 and down[a - 1] == d[0] and not (d != d[0]).any():
+        return b  # the whole window goes on with that run
+    runs = [(i, j) for i, j in _runs(~d) if i >= keep]
     for i, j in runs:
         closed_left = i > 0 or a > 0
         if closed_left and j < b - a and arc[j] - arc[max(i - 1, 0)] < gap_min and not white(i, j):
             d[i:j] = True
-    runs = _runs(d)
+    runs = [(i, j) for i, j in _runs(d) if i >= keep]
     for k, (i, j) in enumerate(runs):
         if (j < b - a or final) and arc[j - 1] - arc[i] < stroke_min:
             if j == b - a and not final:
@@ -267,4 +271,9 @@ def _tidy(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
     if final:
         return b
     change = np.flatnonzero(d[1:] != d[:-1])
-    return a + (int(change[-1]) + 1 if len(change) else 0)
+    start = int(change[-1]) + 1 if len(change) else 0
+    # A last run already long enough to stay as it is (a stroke past min_stroke, a pen-up
+    # stretch past gap_min) is committed too: pending work stays bounded however long it lasts.
+    if arc[-1] - arc[start] >= (stroke_min if d[-1] else gap_min):
+        return b
+    return a + start
