@@ -6,7 +6,8 @@ Plans each image with the profile's defaults (ink model, computed feedback, repl
 second) on one thread and prints the medians over the replans of: the replan itself (tidying
 the strokes, the observer's rendering of the new ink, reading it back as coverage, the belief's
 Fourier coefficients) and the planning of one second of drawing (the compiled feedback law),
-both in ms per second of drawing. The first plan compiles and is not counted.
+both in ms per second of drawing, and the slowest replan seen. The first plan compiles and
+is not counted.
 """
 from __future__ import annotations
 
@@ -51,18 +52,19 @@ def main() -> None:
     profile = load_profile(a.robot)
     names = [n for n in a.images.split(",") if n]
     plan_once(profile, names[0], a.coefficients)  # compile
-    rep, per = [], []
+    rep, per, worst = [], [], []
     for name in names:
         for _ in range(a.repeats):
             info = plan_once(profile, name, a.coefficients)
             T = info["replan_period_s"]
             rep.append(info["median_replan_s"] / T * 1e3)
             per.append(info["median_period_plan_s"] / T * 1e3)
+            worst.append(info["max_replan_s"] / T * 1e3)
         print(f"{name:14s} replan {np.median(rep[-a.repeats:]):6.2f} ms/s   plan {np.median(per[-a.repeats:]):6.2f} ms/s "
               f"({info['replans']} replans of {T:g} s)", flush=True)
     print(f"median over {len(rep)} plans, K = {a.coefficients}, {a.robot}: replan {np.median(rep):.2f} ms per "
           f"second of drawing, planning {np.median(per):.2f} ms per second, together "
-          f"{np.median(np.add(rep, per)):.2f} ms/s (target ≤ 50)")
+          f"{np.median(np.add(rep, per)):.2f} ms/s (target ≤ 50); slowest replan {max(worst):.1f} ms/s")
 
 
 if __name__ == "__main__":
