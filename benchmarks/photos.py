@@ -43,7 +43,8 @@ Before and after the ink model (docs/photos.md, section 4):
 draws every gallery image with each profile's defaults twice, ``before`` as main drew it until
 the ink model (``ink: false``: the paper's point pen, one stroke, open loop) and ``after`` with
 today's defaults (ink model, pen lifts, computed feedback), and writes OUT/<robot>/<image>/
-{before,after}/ (run directories) and OUT/ink.md, OUT/ink.json.
+{before,after}/ (run directories), OUT/ink.md, OUT/ink.json and OUT/<robot>_gallery.png (per
+image: target, before, after).
 """
 from __future__ import annotations
 
@@ -169,6 +170,26 @@ def scored(t, xy, down, size, pen_width, image) -> dict:
                                  "ink_coverage", "pen_lifts")}
 
 
+def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols: int = 2) -> None:
+    """Per image a tile: the target, the drawing before, the drawing after; tiles in ``cols``."""
+    tiles = []
+    for name in images:
+        row = []
+        for part in ("before/target.png", "before/drawing.png", "after/drawing.png"):
+            im = cv2.imread(str(root / name / part), cv2.IMREAD_GRAYSCALE)
+            row += [cv2.resize(im, (round(im.shape[1] * h / im.shape[0]), h), interpolation=cv2.INTER_AREA),
+                    np.full((h, 4), 255, np.uint8)]
+        tile = np.hstack(row)
+        cv2.putText(tile, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, 0, 1, cv2.LINE_AA)
+        tiles.append(np.pad(tile, ((0, 6), (0, 6)), constant_values=160))
+    w = max(t.shape[1] for t in tiles)
+    tiles = [np.pad(t, ((0, 0), (0, w - t.shape[1])), constant_values=255) for t in tiles]
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    grid = np.vstack([np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)])
+    cv2.imwrite(str(path), grid)
+
+
 def before_after(out: Path, robots: list[str], images: list[str]) -> None:
     rows = []
     for robot in robots:
@@ -214,6 +235,8 @@ def before_after(out: Path, robots: list[str], images: list[str]) -> None:
                      f"{np.median([r['before']['structure_256'] for r in rr]):.2f}; median plan "
                      f"{np.median([r['after']['plan_seconds'] for r in rr]):.1f} s")
     (out / "ink.md").write_text("\n".join(lines) + "\n")
+    for robot in robots:
+        gallery_figure(out / robot, [r["image"] for r in rows if r["robot"] == robot], out / f"{robot}_gallery.png")
     print((out / "ink.md").read_text())
 
 
