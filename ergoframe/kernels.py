@@ -28,7 +28,7 @@ import numpy as np
 
 __all__ = ["FAST", "as_plain", "BasisArrays", "FeedbackTerms", "Trig", "Border", "CfecLaw", "recurrence", "chebyshev",
            "trig_rows", "add_outer", "add_F", "sum_F", "epsilon", "field_gradient", "cfec_run", "InkTerms",
-           "ink_run", "deposit", "splat_owed", "barrier",
+           "ink_run", "deposit", "splat_owed", "grid_coefficients", "barrier",
            "mirror", "outside", "reflect_pen"]
 
 FAST = {"reassoc", "contract", "arcp", "nsz"}  # reassociation vectorises sums; NaN/inf kept
@@ -335,6 +335,27 @@ def deposit_path(cov, P, down, i0, i1, Lx, Ly, per_m):
     for j in range(max(i0, 1), i1):
         if down[j - 1] and down[j]:
             deposit(cov, P[j - 1, 0], P[j - 1, 1], P[j, 0], P[j, 1], Lx, Ly, per_m)
+
+
+@_fast_kernel
+def grid_coefficients(Cx, Cy, cov, tmp, out):
+    """out[a, b] = Σ_rc Cx[a, c]·cov[r, c]·Cy[b, r]: Σ c F_k over the grid's cells (tables
+    from Basis.grid_tables). Compiled, single-threaded: a BLAS product this small spends more
+    on its thread pool than on the arithmetic, and far more on a busy machine."""
+    K, W = Cx.shape
+    H = cov.shape[0]
+    for a in range(K):
+        for r in range(H):
+            s = 0.0
+            for c in range(W):
+                s += Cx[a, c] * cov[r, c]
+            tmp[a, r] = s
+    for a in range(K):
+        for b in range(K):
+            s = 0.0
+            for r in range(H):
+                s += tmp[a, r] * Cy[b, r]
+            out[a, b] = s
 
 
 @_fast_kernel

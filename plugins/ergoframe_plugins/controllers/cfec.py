@@ -25,7 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
 from ergoframe.ink import InkGrid, coverage, footprint_factors, tone
-from ergoframe.kernels import CfecLaw, FeedbackTerms, InkTerms, cfec_run, deposit_path, ink_run
+from ergoframe.kernels import (CfecLaw, FeedbackTerms, InkTerms, cfec_run, deposit_path, grid_coefficients,
+                               ink_run)
 
 CHUNKS = 50  # progress granularity
 # Multiply-adds per compiled call at most (≈ 0.02–0.05 s): between calls Python sees Ctrl-C and
@@ -142,7 +143,9 @@ class CFEC(Controller):
             raise PlanningError("cfec: the target asks for no ink")
         g = footprint_factors(basis, pen.width)
         Cx, Cy = basis.grid_tables(grid.shape[1], grid.shape[0])
-        phik = basis.phi_k(want, (Cx, Cy)) / g
+        tmp = np.empty((K, grid.shape[0]))
+        grid_coefficients(Cx, Cy, want, tmp, acc := np.zeros((K, K)))
+        phik = acc / want.sum() / g  # φ_k of the coverage asked for, normalised
         inv_h = 1.0 / basis.h
         terms = FeedbackTerms(np.ascontiguousarray(phik), basis.lam * g * g * inv_h, inv_h, basis.wx, basis.wy)
         v_nom = float(dynamics.u_max) if order == 1 else p.pen_speed
@@ -190,7 +193,8 @@ class CFEC(Controller):
                 seen = coverage(grid.resample(dark))
                 cov[:] = seen
                 deposit_path(cov, xs, down, commit, min(i1 + 1, N + 1), Lx, Ly, grid.per_m)
-                acc[:] = (Cx @ cov.T @ Cy.T) * (scale / g)
+                grid_coefficients(Cx, Cy, cov, tmp, acc)
+                acc *= scale / g
                 tw[0] = cov.sum() * scale
                 replans += 1
             committed = commit
