@@ -162,7 +162,6 @@ class CFEC(Controller):
         law = CfecLaw(order, float(dynamics.u_max), p.velocity_gain, p.pen_speed, kick)
         acc, vis, tw = np.zeros((K, K)), np.zeros((K, K)), np.zeros(2)
         cov = grid.cov  # the belief: committed ink as observed, plus the pending run as planned
-        seen = np.zeros_like(cov)
         owed0 = float(want[min(grid.shape[0] - 1, int((Ly - state[1]) / Ly * grid.shape[0])),
                            min(grid.shape[1] - 1, int(state[0] / Lx * grid.shape[1]))])
         down[0] = owed0 >= hi
@@ -190,8 +189,7 @@ class CFEC(Controller):
             commit = _tidy(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
             if problem.observe is not None:
                 dark = np.asarray(problem.observe(plan, commit), dtype=float)
-                seen = coverage(grid.resample(dark))
-                cov[:] = seen
+                cov[:] = coverage(grid.resample(dark))  # what is on the paper, as coverage
                 deposit_path(cov, xs, down, commit, min(i1 + 1, N + 1), Lx, Ly, grid.per_m)
                 grid_coefficients(Cx, Cy, cov, tmp, acc)
                 acc *= scale / g
