@@ -44,7 +44,8 @@ draws every gallery image with each profile's defaults twice, ``before`` as main
 the ink model (``ink: false``: the paper's point pen, one stroke, open loop) and ``after`` with
 today's defaults (ink model, pen lifts, computed feedback), and writes OUT/<robot>/<image>/
 {before,after}/ (run directories), OUT/ink.md, OUT/ink.json and OUT/<robot>_gallery.png (per
-image: target, before, after).
+image: target, before, after). ``--cfec '{"pen_up_weight": 0.5}'`` overrides cfec's parameters
+of the "after" drawings, the same for every image (how the defaults were chosen, docs/photos.md).
 """
 from __future__ import annotations
 
@@ -190,10 +191,12 @@ def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols
     cv2.imwrite(str(path), grid)
 
 
-def before_after(out: Path, robots: list[str], images: list[str]) -> None:
+def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | None = None) -> None:
     rows = []
     for robot in robots:
         profile = load_profile(robot)
+        if cfec:  # the same overrides of cfec's parameters for every image (a sweep of the defaults)
+            profile.controllers["cfec"] = {**profile.controllers.get("cfec", {}), **cfec}
         for name in images:
             path = gallery.path(name)
             grey = load_image(path)
@@ -244,6 +247,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before-after", action="store_true", help="the ink model's before/after table")
     ap.add_argument("--robots", default="canvas,plotter")
+    ap.add_argument("--cfec", default="", help='with --before-after: cfec parameters for "after", JSON')
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--robot", default="canvas")
     ap.add_argument("--images", default=",".join(gallery.names()))
@@ -254,7 +258,8 @@ def main() -> None:
     ap.add_argument("--mappings", default=",".join(MAPPINGS))
     a = ap.parse_args()
     if a.before_after:
-        return before_after(a.out, [r for r in a.robots.split(",") if r], [n for n in a.images.split(",") if n])
+        return before_after(a.out, [r for r in a.robots.split(",") if r], [n for n in a.images.split(",") if n],
+                            json.loads(a.cfec) if a.cfec else None)
     profile = load_profile(a.robot)
     size, pw = profile.size, profile.pen.width
     s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,
