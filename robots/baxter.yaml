@@ -26,7 +26,8 @@ backend:
     start_posture: [-1.01, -0.69, 0.56, 2.13, -1.50, -1.13, -0.17]  # pen 15 cm before the board centre
     transport: {name: file, params: {}}
 canvas: {width: 0.4, height: 0.3}   # the board's drawing area, metres
-pen: {width: 0.003, speed: 0.2}     # 3 mm whiteboard marker at 0.2 m/s: 12 m of line in 60 s, ink coverage ≈ 0.3
+pen: {width: 0.003, speed: 0.2, lift_seconds: 1.2}     # 3 mm whiteboard marker at 0.2 m/s: 12 m of line in 60 s, ink coverage ≈ 0.3
+# lift_seconds: up and down again, 2 × pen_lift / approach_speed (0.03 m at 0.05 m/s): a lift costs 24 cm of drawing
 draw:
   controller: cfec
   dynamics: single_integrator

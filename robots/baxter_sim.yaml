@@ -47,7 +47,8 @@ backend:
     frames: 0                   # > 0 writes animation.gif with that many frames
     camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
 canvas: {width: 0.25, height: 0.3}
-pen: {width: 0.00035, speed: 0.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
+pen: {width: 0.00035, speed: 0.2, lift_seconds: 1.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
+# lift_seconds: up and down again, 2 × pen_lift / approach_speed (0.03 m at 0.05 m/s): a lift costs 24 cm of drawing
 draw:
   controller: cfec
   dynamics: double_integrator

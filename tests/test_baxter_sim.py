@@ -93,7 +93,10 @@ def test_the_ink_is_where_the_simulated_tip_was(run):
     # Distance of every inked pixel to the simulated path while drawing.
     path = np.full((H, W), 255, np.uint8)
     pts = np.stack([tr["x"] * W / SIZE[0], H - tr["y"] * W / SIZE[0]], 1)
-    cv2.polylines(path, [np.round(pts).astype(np.int32).reshape(-1, 1, 2)], False, 0, 1)
+    # the pen-down runs only (the ink model lifts the pen between strokes)
+    e = np.flatnonzero(np.diff(np.r_[0, (tr["pen"] > 0.5).astype(int), 0]))
+    runs = [np.round(pts[a:b]).astype(np.int32).reshape(-1, 1, 2) for a, b in zip(e[::2], e[1::2])]
+    cv2.polylines(path, runs, False, 0, 1)
     dist = cv2.distanceTransform((path > 0).astype(np.uint8), cv2.DIST_L2, 3)
     inked = ink < 128
     assert inked.mean() > 0.5 * s["ink_coverage"] > 0  # about what path length × pen width covers
