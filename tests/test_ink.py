@@ -251,8 +251,8 @@ def test_reproduce_setting_ignores_the_ink_model(tmp_path):
 def test_plotter_gcode_and_svg_carry_the_lifts(tmp_path):
     """The lifts reach the machine: the G-code (run through pygcode, as test_gcode does) draws
     one polyline per planned stroke and the SVG has one path per stroke; no pen-up stretch
-    shorter than the plotter's lift length (0.3 s at 4000 mm/min = 2 cm) is lifted over unless
-    it crosses white."""
+    shorter than lift_gap × the plotter's lift length (0.25 × 0.3 s at 4000 mm/min = 5 mm) is
+    lifted over unless it crosses white."""
     from ergoframe_plugins.backends.gcode import GcodeBackend
     from test_gcode import run_gcode, svg_strokes
 
@@ -266,6 +266,8 @@ def test_plotter_gcode_and_svg_carry_the_lifts(tmp_path):
     svg = next(res.out.glob("*.svg"))
     assert len(svg_strokes(svg)[0]) == s["scorecard"]["strokes"]
     assert s["plan_info"]["lift_length_m"] == pytest.approx(0.3 * 0.0667)
+    shortest = s["plan_info"]["shortest_lift_m"]
+    assert shortest == pytest.approx(s["controller_params"]["lift_gap"] * 0.3 * 0.0667)
     from ergoframe.run import read_csv
 
     tr = read_csv(res.out / "trajectory.csv")
@@ -279,5 +281,5 @@ def test_plotter_gcode_and_svg_carry_the_lifts(tmp_path):
     e = np.flatnonzero(np.diff(np.r_[0, (~down).astype(int), 0]))
     gaps = [(a, b) for a, b in zip(e[::2], e[1::2]) if a > 0 and b < len(down)]  # between two strokes
     assert len(gaps) >= s["scorecard"]["pen_lifts"] >= 3
-    short = [(a, b) for a, b in gaps if seg[a:b + 1].sum() < 0.3 * 0.0667 and not on_white[a:b].any()]
+    short = [(a, b) for a, b in gaps if seg[a:b + 1].sum() < shortest and not on_white[a:b].any()]
     assert not short

@@ -67,6 +67,9 @@ class CFEC(Controller):
         min_gap: float = Field(0.001, ge=0, description=(
             "ink: pen-up stretches shorter than this, m, are drawn through (nor shorter than the "
             "pen's lift length), unless they cross white target"))
+        lift_gap: float = Field(0.25, ge=0, description=(
+            "ink: pen-up stretches shorter than this many of the pen's lift lengths are drawn through "
+            "(1: a lift must spare as much path as the machine draws in its time)"))
         ink_budget: float = Field(1.0, gt=0, description=(
             "ink: the coverage asked for at most, as a share of what the pen lays in the whole duration "
             "at full speed (the darkest tone is lowered to fit)"))
@@ -166,10 +169,11 @@ class CFEC(Controller):
                            min(grid.shape[1] - 1, int(state[0] / Lx * grid.shape[1]))])
         down[0] = owed0 >= hi
         lift = pen.lift_length
-        # A pen-up stretch shorter than the lift length is drawn through, so there are at most
-        # (pen-up path) / lift length lifts: their time is at most the pen-up travel's at the
-        # machine's speed. Strokes only need min_stroke: what they draw is still owed.
-        stroke_min, gap_min = p.min_stroke, max(p.min_gap, lift)
+        # A pen-up stretch shorter than lift_gap lift lengths is drawn through, so there are at
+        # most (pen-up path) / (lift_gap · lift length) lifts: their time is at most 1/lift_gap
+        # times the pen-up travel's at the machine's speed. Strokes only need min_stroke: what
+        # they draw is still owed.
+        stroke_min, gap_min = p.min_stroke, max(p.min_gap, p.lift_gap * lift)
         period = max(1, int(round(p.replan_period / dt)))
         scale = grid.cell_area / (v_nom * pen.width)  # coverage·area → pen-down seconds
         committed, replans, done_at = 0, 0, None
@@ -210,7 +214,7 @@ class CFEC(Controller):
         us[N] = us[N - 1] if N > 0 else us[N]
         tm = np.array(timings).reshape(-1, 2)
         info = {"order": order, "ink": True, "replans": replans, "replan_period_s": period * dt,
-                "lift_length_m": lift, "finished_at_s": None if done_at is None else done_at * dt,
+                "lift_length_m": lift, "shortest_lift_m": gap_min, "finished_at_s": None if done_at is None else done_at * dt,
                 "median_period_plan_s": float(np.median(tm[:, 0])), "median_replan_s": float(np.median(tm[:, 1])),
                 "max_replan_s": float(tm[:, 1].max())}
         return Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2].copy(), info=info,
