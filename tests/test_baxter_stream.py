@@ -201,6 +201,10 @@ def test_stop_request_from_another_thread(pipe, streamed):
 def _profile(tmp_path, transport):
     prof = yaml.safe_load(Path(__file__).resolve().parents[1].joinpath("robots/baxter.yaml").read_text())
     prof["name"] = "baxter_test"
+    # one continuous stroke (the point pen): these tests follow the drawing phase sample by
+    # sample and stop it mid-stroke; a stream with pen lifts is
+    # covered in test_baxter_sim (the classic planner) and by the default draws there
+    prof.setdefault("draw", {})["ink"] = False
     params = prof["backend"]["params"]
     # robots/*.yaml say pen_speed until the core rewrites renamed keys (renamed_params); the
     # backend's field is approach_speed. Without the old key this does nothing.
