@@ -60,7 +60,8 @@ def main() -> None:
             rep.append(info["median_replan_s"] / T * 1e3)
             per.append(info["median_period_plan_s"] / T * 1e3)
             worst.append(info["max_replan_s"] / T * 1e3)
-        print(f"{name:14s} replan {np.median(rep[-a.repeats:]):6.2f} ms/s   plan {np.median(per[-a.repeats:]):6.2f} ms/s "
+        r, q = np.median(rep[-a.repeats:]), np.median(per[-a.repeats:])
+        print(f"{name:14s} replan {r:6.2f} ms/s   plan {q:6.2f} ms/s "
               f"({info['replans']} replans of {T:g} s)", flush=True)
     print(f"median over {len(rep)} plans, K = {a.coefficients}, {a.robot}: replan {np.median(rep):.2f} ms per "
           f"second of drawing, planning {np.median(per):.2f} ms per second, together "

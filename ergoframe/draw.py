@@ -107,8 +107,8 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         fit=None, feedback=None, ink=None, backend_params: dict | None = None, out: str | Path | None = None, overwrite: bool = False,
-         progress: Callable[[float], None] | None = None) -> Result:
+         fit=None, feedback=None, ink=None, backend_params: dict | None = None, out: str | Path | None = None,
+         overwrite: bool = False, progress: Callable[[float], None] | None = None) -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went.
 
     ``fit``: how the image fits the canvas, ``contain``, ``cover`` or ``crop:x0,y0,x1,y1``
@@ -139,15 +139,9 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
 
 
 def _backends_with_camera() -> list[str]:
-    out = []
-    for name, spec in registry.specs("backend").items():
-        try:
-            cls = spec.load()
-        except Exception:
-            continue
-        if getattr(cls, "observer", None) is not Backend.observer:
-            out.append(name)
-    return out
+    """Installed backends that override Backend.observer (a broken plugin counts as none)."""
+    return [name for name, spec in registry.specs("backend").items()
+            if (cls := _load(spec)) is not None and getattr(cls, "observer", Backend.observer) is not Backend.observer]
 
 
 def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, progress,

@@ -34,7 +34,8 @@ from .basis import Basis
 from .interfaces import Observer, Plan, Problem
 from .kernels import deposit_path
 
-__all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "disc_factor", "footprint_factors", "with_ink_metric", "Pen",
+__all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "disc_factor", "footprint_factors", "with_ink_metric",
+           "Pen",
            "InkGrid", "ComputedObserver", "ink_darkness"]
 
 TONE_MAX = 0.999  # darkness read back as coverage at most −ln(1 − 0.999) ≈ 6.9

@@ -214,7 +214,8 @@ class CFEC(Controller):
         us[N] = us[N - 1] if N > 0 else us[N]
         tm = np.array(timings).reshape(-1, 2)
         info = {"order": order, "ink": True, "replans": replans, "replan_period_s": period * dt,
-                "lift_length_m": lift, "shortest_lift_m": gap_min, "finished_at_s": None if done_at is None else done_at * dt,
+                "lift_length_m": lift, "shortest_lift_m": gap_min,
+                "finished_at_s": None if done_at is None else done_at * dt,
                 "median_period_plan_s": float(np.median(tm[:, 0])), "median_replan_s": float(np.median(tm[:, 1])),
                 "max_replan_s": float(tm[:, 1].max())}
         return Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2].copy(), info=info,
