@@ -35,6 +35,17 @@ step, the density today, peak 1):
 
 Writes OUT/<image>/<mapping>/ (run directories: drawing.png, target.png),
 OUT/<image>/lifted_q<q>.png (the re-inked drawings), OUT/photos.md and OUT/photos.json.
+
+Before and after the ink model (docs/photos.md, section 4):
+
+    python benchmarks/photos.py --before-after --out ink-runs [--robots canvas,plotter]
+
+draws every gallery image with each profile's defaults twice, ``before`` as main drew it until
+the ink model (``ink: false``: the paper's point pen, one stroke, open loop) and ``after`` with
+today's defaults (ink model, pen lifts, computed feedback), and writes OUT/<robot>/<image>/
+{before,after}/ (run directories), OUT/ink.md, OUT/ink.json and OUT/<robot>_gallery.png (per
+image: target, before, after). ``--cfec '{"pen_up_weight": 0.5}'`` overrides cfec's parameters
+of the "after" drawings, the same for every image (how the defaults were chosen, docs/photos.md).
 """
 from __future__ import annotations
 
@@ -160,8 +171,83 @@ def scored(t, xy, down, size, pen_width, image) -> dict:
                                  "ink_coverage", "pen_lifts")}
 
 
+def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols: int = 2) -> None:
+    """Per image a tile: the target, the drawing before, the drawing after; tiles in ``cols``."""
+    tiles = []
+    for name in images:
+        row = []
+        for part in ("before/target.png", "before/drawing.png", "after/drawing.png"):
+            im = cv2.imread(str(root / name / part), cv2.IMREAD_GRAYSCALE)
+            row += [cv2.resize(im, (round(im.shape[1] * h / im.shape[0]), h), interpolation=cv2.INTER_AREA),
+                    np.full((h, 4), 255, np.uint8)]
+        tile = np.hstack(row)
+        cv2.putText(tile, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, 0, 1, cv2.LINE_AA)
+        tiles.append(np.pad(tile, ((0, 6), (0, 6)), constant_values=160))
+    w = max(t.shape[1] for t in tiles)
+    tiles = [np.pad(t, ((0, 0), (0, w - t.shape[1])), constant_values=255) for t in tiles]
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    grid = np.vstack([np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)])
+    cv2.imwrite(str(path), grid)
+
+
+def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | None = None) -> None:
+    rows = []
+    for robot in robots:
+        profile = load_profile(robot)
+        if cfec:  # the same overrides of cfec's parameters for every image (a sweep of the defaults)
+            profile.controllers["cfec"] = {**profile.controllers.get("cfec", {}), **cfec}
+        for name in images:
+            path = gallery.path(name)
+            grey = load_image(path)
+            tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit)
+            row: dict = {"robot": robot, "image": name}
+            for when, ink in (("before", False), ("after", True)):
+                s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,
+                                     dynamics=None, seed=None, fit=None, ink=ink,
+                                     feedback=None if ink else "none")
+                t0 = time.perf_counter()
+                res = _draw(profile, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,
+                            feedback_asked=False)
+                wall = time.perf_counter() - t0
+                card = res.summary["scorecard"]
+                row[when] = {k: card[k] for k in ("structure_256", "ssim_64", "pen_lifts", "ink_coverage",
+                                                  "robot_seconds", "pen_down_length_m")}
+                row[when]["plan_seconds"] = res.summary["plan_seconds"]
+                row[when]["wall_seconds"] = wall
+            rows.append(row)
+            b, a = row["before"], row["after"]
+            print(f"{robot:8s} {name:18s} structure {b['structure_256']:.3f} -> {a['structure_256']:.3f}  "
+                  f"ssim {b['ssim_64']:.3f} -> {a['ssim_64']:.3f}  lifts {a['pen_lifts']}  "
+                  f"robot {b['robot_seconds']:.0f} -> {a['robot_seconds']:.0f} s  plan {a['plan_seconds']:.1f} s",
+                  flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ink.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    lines = ["| robot | image | structure before → after | ssim_64 before → after | lifts | "
+             "robot s before → after |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        b, a = r["before"], r["after"]
+        lines.append(f"| {r['robot']} | {r['image']} | {b['structure_256']:.2f} → {a['structure_256']:.2f} | "
+                     f"{b['ssim_64']:.2f} → {a['ssim_64']:.2f} | {a['pen_lifts']} | "
+                     f"{b['robot_seconds']:.0f} → {a['robot_seconds']:.0f} |")
+    for robot in robots:
+        rr = [r for r in rows if r["robot"] == robot]
+        up = sum(r["after"]["structure_256"] > r["before"]["structure_256"] for r in rr)
+        lines.append(f"\n{robot}: structure up on {up}/{len(rr)}; median after "
+                     f"{np.median([r['after']['structure_256'] for r in rr]):.2f}, before "
+                     f"{np.median([r['before']['structure_256'] for r in rr]):.2f}; median plan "
+                     f"{np.median([r['after']['plan_seconds'] for r in rr]):.1f} s")
+    (out / "ink.md").write_text("\n".join(lines) + "\n")
+    for robot in robots:
+        gallery_figure(out / robot, [r["image"] for r in rows if r["robot"] == robot], out / f"{robot}_gallery.png")
+    print((out / "ink.md").read_text())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before-after", action="store_true", help="the ink model's before/after table")
+    ap.add_argument("--robots", default="canvas,plotter")
+    ap.add_argument("--cfec", default="", help='with --before-after: cfec parameters for "after", JSON')
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--robot", default="canvas")
     ap.add_argument("--images", default=",".join(gallery.names()))
@@ -171,6 +257,9 @@ def main() -> None:
     ap.add_argument("--min-gap", type=float, default=0.001, help="m")
     ap.add_argument("--mappings", default=",".join(MAPPINGS))
     a = ap.parse_args()
+    if a.before_after:
+        return before_after(a.out, [r for r in a.robots.split(",") if r], [n for n in a.images.split(",") if n],
+                            json.loads(a.cfec) if a.cfec else None)
     profile = load_profile(a.robot)
     size, pw = profile.size, profile.pen.width
     s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,
