@@ -320,6 +320,13 @@ class Problem:
     # The density φ was made from (H × W, row 0 at the top, as Target.density), for planners
     # that work on the image itself rather than on φ_k; None when the caller has no image.
     target: np.ndarray | None = None
+    # The pen as the ink model sees it (ergoframe.ink.Pen: width, lift length); None: a point
+    # pen whose time average is the drawing (the paper's setting, `ergoframe reproduce`).
+    ink: Any = None
+    # Feedback: observe(plan, upto) carries out plan samples up to ``upto`` and returns the
+    # darkness seen on the canvas (Observer.observe); None: open loop. Controllers that
+    # replan (Controller.replans) call it every replan period with the plan so far.
+    observe: Callable[["Plan", int], np.ndarray] | None = None
 
     @property
     def size(self) -> tuple[float, float]:
@@ -366,6 +373,8 @@ class Controller(Plugin):
     """
 
     saturates: ClassVar[bool] = False
+    # Whether plan() uses Problem.ink (pen lifts from the ink laid) and Problem.observe.
+    replans: ClassVar[bool] = False
 
     @classmethod
     def unsupported_reason(cls, dynamics: Dynamics) -> str | None:

@@ -65,6 +65,10 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 
 # -- models --------------------------------------------------------------------------------
+FEEDBACKS = ("none", "computed", "camera")
+LATER_KEYS = ("ink", "feedback")  # keys a summary of this schema version may lack (their defaults apply)
+
+
 class Settings(BaseModel):
     """What a run was asked to do: the profile's draw defaults with the caller's overrides.
 
@@ -83,6 +87,11 @@ class Settings(BaseModel):
     fit: str = _q("how the image fitted the canvas: contain, cover or crop:x0,y0,x1,y1 (fractions of the "
                   "image's width and height from its top-left corner); contain in a run written before "
                   "this key", "-", "contain")
+    ink: bool = _q("the ink model was planned with (pen footprint, tone, pen lifts); false: the paper's "
+                   "point pen, and in a run written before this key", "-", False)
+    feedback: str = _q("what the plan was replanned from: none (open loop), computed (the ink model of "
+                       "the plan so far) or camera (the backend's camera); none in a run written before "
+                       "this key", "-", "none")
     controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
                                            default_factory=dict)
 
@@ -92,6 +101,13 @@ class Settings(BaseModel):
         from .target import fit_spec
 
         return fit_spec(value)
+
+    @field_validator("feedback")
+    @classmethod
+    def _feedback(cls, value: str) -> str:
+        if value not in FEEDBACKS:
+            raise ValueError(f"'{value}' is not a feedback; choose from {', '.join(FEEDBACKS)}")
+        return value
 
     @model_validator(mode="after")
     def _steps(self) -> "Settings":
@@ -192,7 +208,8 @@ def summary_schema() -> dict[str, Any]:
     :data:`SCHEMA_PATH`; regenerate that file with ``write_schema()`` when the model changes)."""
     schema = Summary.model_json_schema(mode="serialization")
     # Required: every key the writer always writes (export's keys only when exporting).
-    schema["required"] = [k for k in schema["properties"] if not k.startswith("export")]
+    # ink and feedback are newer than schema version 1: a run without them is still valid.
+    schema["required"] = [k for k in schema["properties"] if not k.startswith("export") and k not in LATER_KEYS]
     doc = (__doc__ or "").split("``summary.json`` is described", 1)[1]
     unit_rule = doc[doc.index("Units:"):].strip()
     schema["description"] = " ".join(f"{schema.get('description', '')} {unit_rule}".replace("``", "'").split())
@@ -690,6 +707,8 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "pen_width": job.pen_width,
         "seed": settings.seed,
         "fit": settings.fit,
+        "ink": settings.ink,
+        "feedback": settings.feedback,
         "metric_final": metric_final,
         "metric_uniform": basis.metric(basis.phi_k(np.ones_like(target.density)), phik),
         "likeness": likeness(xy_u, target.density, size),

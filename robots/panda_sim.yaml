@@ -28,7 +28,7 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.2, height: 0.25}
-pen: {width: 0.0003, speed: 0.2}
+pen: {width: 0.0003, speed: 0.2, lift_seconds: 1.2}   # lift: up and down again, 2 × pen_lift / approach_speed (0.03 m at 0.05 m/s)
 draw:
   controller: cfec
   dynamics: double_integrator

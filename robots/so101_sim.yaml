@@ -31,7 +31,7 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.064, height: 0.08}
-pen: {width: 0.00012, speed: 0.07}
+pen: {width: 0.00012, speed: 0.07, lift_seconds: 1.0}   # lift: up and down again, 2 × pen_lift / approach_speed (0.01 m at 0.02 m/s)
 draw:
   controller: cfec
   dynamics: double_integrator
