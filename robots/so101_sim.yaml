@@ -20,8 +20,8 @@ backend:
     max_velocity: [3.0, 3.0, 3.0, 3.0, 3.0]
     max_acceleration: [8.0, 8.0, 8.0, 8.0, 8.0]
     max_jerk: [300.0, 300.0, 300.0, 300.0, 300.0]
-    pen_lift: 0.01
-    approach_speed: 0.02
+    pen_lift: 0.01               # m: a table-top pen needs little lift
+    approach_speed: 0.05
     start_distance: 0.05
     control_rate: 100
     lookahead: 0.05
@@ -31,7 +31,7 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.064, height: 0.08}
-pen: {width: 0.00012, speed: 0.07, lift_seconds: 1.0}   # lift: up and down again, 2 × pen_lift / approach_speed (0.01 m at 0.02 m/s)
+pen: {width: 0.00012, speed: 0.07, lift_seconds: 0.8}   # a lift, up and down again, as the timing makes it (measured ≈ 0.35 s each way)
 draw:
   controller: cfec
   dynamics: double_integrator
