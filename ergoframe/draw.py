@@ -139,12 +139,37 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
 
         return draw_pens(profile, s, pens=pens, separation=separation, image=image, text=text, sample=sample,
                          contrast=contrast, backend_params=backend_params, out=out, overwrite=overwrite,
-                         progress=progress)
+                         progress=progress, feedback_asked=feedback is not None)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit)
 
     return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey,
                  feedback_asked=feedback is not None)
+
+
+def feedback_settings(s: Settings, ctl_cls, asked: bool) -> Settings:
+    """``s`` with feedback "none" where the controller cannot replan from the ink (or the ink
+    model is off): an error when the caller asked for feedback, the profile's default otherwise."""
+    if s.feedback == "none" or (ctl_cls.replans and s.ink):
+        return s
+    if asked:
+        why = "the ink model is off" if not s.ink else f"controller '{s.controller}' does not replan"
+        ok = [n for n, sp in registry.specs("controller").items() if getattr(_load(sp), "replans", False)]
+        raise UsageError(f"{param('feedback')} {s.feedback}: {why}; controllers that replan from the "
+                         f"ink: {', '.join(ok) or '(none installed)'}")
+    return s.model_copy(update={"feedback": "none"})
+
+
+def with_pen(problem: Problem, ctl_cls, pen: Pen | None) -> Problem:
+    """The problem as the controller plans it with the ink model on: every controller optimises
+    the ink's metric (the pen's footprint); one that replans gets the pen itself (lifts, tone),
+    its observer is set by the caller. Unchanged for ``pen`` None (the paper's point pen)."""
+    if pen is None:
+        return problem
+    if not ctl_cls.replans:
+        return with_ink_metric(problem, pen.width)
+    problem.ink = pen
+    return problem
 
 
 def _backends_with_camera() -> list[str]:
@@ -173,19 +198,8 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     problem = Problem(basis=basis, phik=phik, duration=s.duration, dt=s.dt,
                       x0=dyn.initial_state(start), seed=s.seed, target=target.density)
     pen = Pen.of(profile) if s.ink else None
-    if s.feedback != "none" and not (ctl_cls.replans and s.ink):
-        if feedback_asked:
-            why = "the ink model is off" if not s.ink else f"controller '{s.controller}' does not replan"
-            ok = [n for n, sp in registry.specs("controller").items() if getattr(_load(sp), "replans", False)]
-            raise UsageError(f"{param('feedback')} {s.feedback}: {why}; controllers that replan from the "
-                             f"ink: {', '.join(ok) or '(none installed)'}")
-        s = s.model_copy(update={"feedback": "none"})  # the profile's default, for a controller without it
-    if pen is not None:
-        # the controllers optimise the ink's metric (the pen's footprint); one that replans
-        # also gets the pen itself (lifts, tone) and the observer
-        problem = with_ink_metric(problem, pen.width) if not ctl_cls.replans else problem
-        if ctl_cls.replans:
-            problem.ink = pen
+    s = feedback_settings(s, ctl_cls, feedback_asked)
+    problem = with_pen(problem, ctl_cls, pen)
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,
               dynamics=dyn, seed=s.seed)
 

@@ -34,7 +34,8 @@ import numpy as np
 
 from . import registry
 from .basis import Basis
-from .errors import IncompatibleError, UsageError, param
+from .errors import IncompatibleError, PlanningError, UsageError, param
+from .ink import ComputedObserver, Pen as InkPen
 from .interfaces import Job, Plan, Problem
 from .profile import MAX_SEED, PenSpec, Profile, build
 from .render import drawing_width_px, ink
@@ -282,9 +283,9 @@ def _backend_changes_pens(name: str) -> None:
 
 def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", image=None, text=None,
               sample=None, contrast=None, backend_params: dict | None = None, out=None, overwrite: bool = False,
-              progress: Callable[[float], None] | None = None):
+              progress: Callable[[float], None] | None = None, feedback_asked: bool = False):
     """``ergoframe.draw.draw`` with several pens (it calls this when given ``pens``)."""
-    from .draw import Result, compatible_controllers, run_controller
+    from .draw import Result, compatible_controllers, feedback_settings, run_controller, with_pen
 
     chosen = resolve_pens(pens, profile)
     if separation not in SEPARATIONS:
@@ -313,6 +314,11 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
     if why is not None:
         raise IncompatibleError(f"controller '{s.controller}' cannot drive dynamics '{s.dynamics}': {why}. "
                                 f"Controllers that can: {', '.join(compatible_controllers(dyn)) or '(none installed)'}")
+    if s.feedback == "camera":
+        raise UsageError(f"{param('feedback')} camera: several pens are drawn on backends without a camera "
+                         f"(canvas, gcode); use computed or none")
+    s = feedback_settings(s, ctl_cls, feedback_asked)
+    machine = InkPen.of(profile) if s.ink else None  # the lift's cost is the machine's, the width each pen's
     backend = build("backend", profile.backend.name, profile, backend_params,
                     overrides_source=param("backend_params"))
     basis = Basis(s.coefficients, size)
@@ -323,13 +329,17 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
     here = np.asarray(profile.draw.start, dtype=float) * np.asarray(size)
     parts, infos, params, seconds, t0 = [], [], {}, 0.0, 0.0
     total_steps = int(steps.sum())
-    done = 0
+    done, kept = 0, []
     for j, i in enumerate(drawn):
         pen = chosen[i]
         density = _quantised(cover[..., i])
         n_steps = int(steps[j])
         problem = Problem(basis=basis, phik=basis.phi_k(density), duration=n_steps * s.dt, dt=s.dt,
                           x0=dyn.initial_state(here), seed=(s.seed + j) % (MAX_SEED + 1), target=density)
+        if machine is not None:
+            problem = with_pen(problem, ctl_cls, InkPen(width=pen.width, lift_length=machine.lift_length))
+            if s.feedback == "computed" and problem.ink is not None:
+                problem.observe = ComputedObserver(size, pen.width).observe
         ctl = build("controller", s.controller, profile)
         params = ctl.get_params()
         sub_progress = None
@@ -338,11 +348,21 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
         plan, sec = run_controller(ctl, problem, dyn, sub_progress)
         done += n_steps
         seconds += sec
+        down = np.ones(len(plan.t), bool) if plan.pen_down is None else np.asarray(plan.pen_down, bool)
+        if not (down[1:] & down[:-1]).any():  # the ink model found nothing worth a stroke in its time
+            skipped.append(pen.name)
+            continue
+        kept.append(i)
         parts.append(plan)
         here = np.asarray(plan.pen[-1], float)
         infos.append({"name": pen.name, "color": pen.color, "width": pen.width, "seconds": n_steps * s.dt,
                       "share": float(share[j]), "plan_info": plan.info})
 
+    if not parts:
+        raise PlanningError(f"{source}: no pen found ink worth a stroke in {s.duration:g} s; draw longer")
+    kept_share = sum(info["share"] for info in infos)  # of the time drawn, without a pen left out
+    for info in infos:
+        info["share"] /= kept_share
     # One plan: each pen's samples in turn, one dt apart; the first sample of every pen after the
     # first is pen-up, so the move between two pens is travel, not a line.
     t_parts, downs, at = [], [], 0
@@ -369,7 +389,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
     if out is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         tag = re.sub(r"[^A-Za-z0-9._-]+", "_", source.split(":", 1)[-1])[:24] or "drawing"
-        out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{len(drawn)}pens"
+        out = Path("ergoframe-runs") / f"{stamp}-{profile.name}-{Path(tag).stem}-{len(kept)}pens"
     original = rgb @ np.array([0.299, 0.587, 0.114])
     with RunDir(out, overwrite=overwrite, unique=unique) as run:
         ex = backend.execute(joined, job, run)
@@ -383,7 +403,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
             overlap = None
         ex.summary["pens"] = {
             "separation": separation,
-            "drawn": [chosen[i].name for i in drawn],
+            "drawn": [chosen[i].name for i in kept],
             "skipped": skipped,
             "stacked_ink": {m: stacked_fraction(separate(canvas_rgb, [chosen[i] for i in drawn], m))
                             for m in SEPARATIONS},

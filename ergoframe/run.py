@@ -689,8 +689,9 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         p, target.png(), t, xy, size, job.pen_width, recon, t_u[at], eps, title, ex.pen_down))
 
     seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    if ex.pen_down is not None:
-        seg = seg[np.asarray(ex.pen_down[1:], bool)]
+    if ex.pen_down is not None:  # a line joins two pen-down samples (the SVG's, G-code's and ink model's strokes)
+        down = np.asarray(ex.pen_down, bool)
+        seg = seg[down[1:] & down[:-1]]
     path_length = float(seg.sum())
     values = {
         "schema_version": SCHEMA_VERSION,

@@ -29,7 +29,8 @@ def _path_mm(run: Path, pens) -> list[float]:
     cols = read_csv(run / "trajectory.csv")
     scale = s["gcode"]["canvas_scale"] if "gcode" in s else 1.0
     xy = np.column_stack([cols["x"], cols["y"]]) * 1000 * scale
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1) * (cols["pen"][1:] > 0.5)
+    down = cols["pen"] > 0.5
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1) * (down[1:] & down[:-1])
     return [float(seg[p["first"] : p["stop"] - 1].sum()) for p in pens]
 
 
