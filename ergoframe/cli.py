@@ -21,6 +21,7 @@ FLAGS = {
     "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed", "fit": "--fit",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
     "run_dir": "RUN_DIR", "planners": "--planners", "drawing": "DRAWING", "figure": "--figure",
+    "scheduler": "--scheduler", "workers": "--workers",
 }
 
 
@@ -99,6 +100,19 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     r.add_argument("--duration", type=_positive_float("--duration"), help="seconds per drawing (grid default: 60)")
     r.add_argument("--grid", metavar="FILE.yaml", help="another experiment grid of the same shape")
     r.add_argument("--quiet", "-q", action="store_true", help="print only the output directory")
+    _add_engine_flags(r)
+
+    sw = sub.add_parser("sweep", help="run a grid of draw settings on Dask: one run directory per point",
+                        description="Draw every point of a grid (GRID.yaml: 'fixed' settings and 'axes' of values; "
+                        "a setting is any draw option or a profile field by dotted path, e.g. pen.width) into "
+                        "DIR/runs/<point>, then write DIR/index.csv, DIR/index.parquet and DIR/contact_sheet.png. "
+                        "Finished points are skipped when run again. Needs pip install \"ergoframe[sweep]\"; "
+                        "see docs/sweep.md.")
+    sw.add_argument("grid", metavar="GRID.yaml", help="the grid file")
+    sw.add_argument("--out", required=True, metavar="DIR", help="sweep directory (made if missing; resumed if it has one)")
+    _add_engine_flags(sw)
+    sw.add_argument("--retry-failed", action="store_true", help="run again the points that failed before")
+    sw.add_argument("--quiet", "-q", action="store_true", help="no progress, print only the index file")
 
     e = sub.add_parser("export", help="re-execute an existing run on another robot, without planning",
                        description="Re-export a run directory for another machine (e.g. G-code for a plotter) "
@@ -146,6 +160,12 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
                        "A bare NAME is looked up among controllers, dynamics models and backends.")
     c.add_argument("plugin", metavar="[KIND:]NAME")
     return ap
+
+
+def _add_engine_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786 "
+                   "(default: a local cluster of worker processes, one per core)")
+    p.add_argument("--workers", type=_int("--workers"), metavar="N", help="worker processes of the local cluster")
 
 
 def _progress(quiet: bool):
@@ -293,11 +313,27 @@ def cmd_list(a) -> int:
 
 def cmd_reproduce(a) -> int:
     from .reproduce import reproduce
+    from .sweep import ConsoleProgress
 
-    say = None if a.quiet else (lambda msg: print(msg, flush=True))
-    out = reproduce(a.out, duration=a.duration, progress=say, grid=a.grid)
+    out = reproduce(a.out, duration=a.duration, progress=ConsoleProgress(a.quiet), grid=a.grid,
+                    scheduler=a.scheduler, workers=a.workers)
     print(out if a.quiet else f"figures, table.md and claims.json written to {out}")
     return 0
+
+
+def cmd_sweep(a) -> int:
+    from .sweep import ConsoleProgress, load_grid, run_sweep
+
+    res = run_sweep(load_grid(a.grid), a.out, scheduler=a.scheduler, workers=a.workers,
+                    progress=ConsoleProgress(a.quiet), retry_failed=a.retry_failed)
+    failed = res.failed
+    if a.quiet:
+        print(res.out / "index.csv")
+    else:
+        print(f"{len(res.records) - len(failed)} of {len(res.points)} points done ({res.ran} run now), "
+              f"{len(failed)} failed; index and contact sheet written to {res.out} "
+              "(index.csv, index.parquet, contact_sheet.png)")
+    return 1 if failed else 0
 
 
 def cmd_export(a) -> int:
@@ -457,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.command is None:
             a = ap.parse_args(["draw", *argv])
         return {"draw": cmd_draw, "list": cmd_list, "check": cmd_check, "export": cmd_export,
-                "reproduce": cmd_reproduce, "score": cmd_score, "compare": cmd_compare}[a.command](a)
+                "reproduce": cmd_reproduce, "sweep": cmd_sweep, "score": cmd_score, "compare": cmd_compare}[a.command](a)
     except ErgoframeError as exc:
         print(f"ergoframe: error: {exc.render(FLAGS)}{_notes(exc)}", file=sys.stderr)
         return exc.exit_code

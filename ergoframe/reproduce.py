@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,8 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from . import render
 from .basis import Basis
-from .draw import draw
-from .errors import OutputError, UsageError, param
+from .errors import OutputError, PlanningError, UsageError, param
 from .profile import read_yaml_model
 from .run import Run
 from .target import Target, render_text
@@ -334,10 +332,17 @@ def _table(runs: dict[str, Run], grid: Grid, duration: float, claims: list[dict]
 
 
 def reproduce(out: str | Path, duration: float | None = None, cells=None, robot: str | None = None,
-              progress: Callable[[str], None] | None = None, grid: Grid | str | Path | None = None) -> Path:
+              progress: Callable[[str, dict], None] | None = None, grid: Grid | str | Path | None = None,
+              scheduler: str | None = None, workers: int | None = None) -> Path:
     """Run the grid (default: the paper's) into ``out/runs/<cell>`` and write the figures,
     table.md and claims.json. ``duration`` and ``robot`` override the grid's; ``cells`` runs
-    a subset."""
+    a subset. The cells are a sweep (ergoframe.sweep): drawn on Dask — the cluster at
+    ``scheduler``, else a local one of ``workers`` processes — or here, one after another,
+    when Dask is not installed; cells finished before are kept. ``progress``: the sweep's
+    (see ergoframe.sweep.run_sweep). A cell that fails is left out of the figures and
+    claims and reported, with its error, once the rest is written."""
+    from .sweep import resolve, run_sweep
+
     grid = grid if isinstance(grid, Grid) else load_grid(grid)
     duration = grid.duration if duration is None else duration
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
@@ -346,28 +351,23 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
     robot = grid.robot if robot is None else robot
     out = Path(out)
     cells = grid.cells if cells is None else cells
-    runs: dict[str, Run] = {}
-    runs_dir = out / "runs"
     if out.exists() and not out.is_dir():
         raise OutputError(f"{param('out')} {out}: exists and is not a directory")
-    try:
-        runs_dir.mkdir(parents=True, exist_ok=True)
-        (out / "figures").mkdir(exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{param('out')} {out}: cannot write there ({exc.strerror or exc})") from None
     for cell in cells:
         if cell.image not in grid.images:
             raise UsageError(f"{param('cells')}: cell {cell.key} draws image '{cell.image}', which the grid "
                              f"does not define (it has {', '.join(grid.images)})")
-        if progress:
-            progress(cell.key)
-        t0 = time.perf_counter()
-        # overwrite: a cell's directory is reproduce's own; one holding anything else is still refused
-        res = draw(robot, controller=cell.controller, dynamics=cell.dynamics, duration=duration,
-                   out=runs_dir / cell.key, overwrite=True, **grid.images[cell.image])
-        runs[cell.key] = res.run
-        if progress:
-            progress(f"{cell.key}: ε = {res.run.summary.metric_final:.3g} in {time.perf_counter() - t0:.1f} s")
+    # every cell is a point: the same draw() keywords the cells were always drawn with
+    points = resolve([(cell.key, {"robot": robot, "controller": cell.controller, "dynamics": cell.dynamics,
+                                  "duration": duration, **grid.images[cell.image]}) for cell in cells],
+                     where=grid.source or GRID_FILE, base=Path(grid.source).parent if grid.source else ".")
+    try:
+        (out / "figures").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{param('out')} {out}: cannot write there ({exc.strerror or exc})") from None
+    swept = run_sweep(points, out, scheduler=scheduler, workers=workers, progress=progress, require_dask=False)
+    runs: dict[str, Run] = {cell.key: Run.open(swept.run(cell.key)) for cell in cells
+                            if swept.records.get(cell.key, {}).get("status") == "done"}
     claims = check_claims(runs, grid, duration)
     sep = {}
     figs = out / "figures"
@@ -394,6 +394,11 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
             _save(figs / f"{extra.image}_{extra.dynamics}.png", lambda p, ink=ink: cv2.imwrite(str(p), ink))
     _save(out / "table.md", lambda p: p.write_text(_table(runs, grid, duration, claims, sep)))
     _save(out / "claims.json", lambda p: p.write_text(json.dumps({"claims": claims, "letters": sep}, indent=2) + "\n"))
+    failed = swept.failed
+    if failed:
+        first, why = next(iter(failed.items()))
+        raise PlanningError(f"{len(failed)} of {len(cells)} cells failed, so the figures, table.md and claims.json "
+                            f"in {out} leave them out (each cell's error: {out / 'index.csv'}); {first}: {why}")
     return out
 
 
