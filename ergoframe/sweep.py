@@ -503,9 +503,32 @@ class _Engine:
             quiet.setLevel(level)
 
 
-def _engine(scheduler: str | None, workers: int | None, pending: int) -> _Engine:
+# Dask's nanny starts each worker with one BLAS/OpenMP thread. The number of BLAS threads changes
+# the order of floating-point sums, and a chaotic pen path amplifies the last bit: the workers
+# keep this process's settings, so a point is drawn bit for bit as `ergoframe draw` draws it here.
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def local_cluster(n_workers: int, **kwargs):
+    """A ``LocalCluster`` of ``n_workers`` processes of one thread each, whose workers have this
+    process's environment (see _THREAD_VARS), its dashboard on 127.0.0.1:8787 (or a free port)."""
     import logging
 
+    import dask
+
+    _dask()
+    from dask.distributed import LocalCluster
+
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k not in _THREAD_VARS}
+    options = {"n_workers": n_workers, "threads_per_worker": 1, "processes": True,
+               "dashboard_address": "127.0.0.1:8787", "silence_logs": logging.ERROR, **kwargs}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "port 8787 is in use, using another": the address is printed anyway
+        return LocalCluster(**options)
+
+
+def _engine(scheduler: str | None, workers: int | None, pending: int) -> _Engine:
     Client, LocalCluster, _ = _dask()
     if scheduler:
         try:
@@ -515,10 +538,7 @@ def _engine(scheduler: str | None, workers: int | None, pending: int) -> _Engine
             raise UsageError(f"{param('scheduler')} {scheduler}: cannot connect to a Dask scheduler ({first})") from None
         return _Engine(client, None, f"the cluster at {scheduler}")
     n = max(1, min(workers or cpu_count(), pending))
-    with warnings.catch_warnings():  # "port 8787 is in use, using another": the address is printed anyway
-        warnings.simplefilter("ignore")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":8787",
-                               silence_logs=logging.ERROR)
+    cluster = local_cluster(n)
     return _Engine(Client(cluster), cluster, f"a local cluster of {n} worker process{'es' * (n > 1)}")
 
 
@@ -536,72 +556,84 @@ def run_sweep(points: list[Point], out: str | Path, scheduler: str | None = None
     if out.exists() and not out.is_dir():
         raise OutputError(f"{param('out')} {out}: exists and is not a directory")
     runs, recs, profs = out / "runs", out / "points", out / "profiles"
-    try:
-        for d in (runs, recs, profs):
-            d.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{param('out')} {out}: cannot write there ({exc.strerror or exc})") from None
     emit = progress or (lambda event, data: None)
-    with _SweepLock(out):
-        _clean_stale(runs, (p.name for p in points))
-        tasks = []
-        for p in points:
-            kwargs = dict(p.draw)
-            if p.profile_text is not None:
-                prof = profs / p.profile_file
-                if not prof.is_file() or prof.read_text() != p.profile_text:
-                    write_atomic(prof, p.profile_text.encode())
-                kwargs["robot"] = str(prof)
-            tasks.append({"name": p.name, "digest": p.digest, "draw": kwargs, "run_dir": str(runs / p.name),
-                          "record": str(recs / f"{p.name}.json"), "retry_failed": retry_failed})
-        records: dict[str, dict] = {}
-        todo = []
-        for t in tasks:
-            rec = finished(t, retry_failed)
-            if rec is None:
-                todo.append(t)
-            else:
-                records[t["name"]] = {**rec, "ran": False}
-        result = SweepResult(out=out, records=records, points=list(points))
-        engine = None
+    # a scheduler that cannot be reached is an error before anything is written
+    engine = _engine(scheduler, workers, len(points)) if scheduler else None
+    try:
         try:
-            if todo:
-                try:
-                    engine = _engine(scheduler, workers, len(todo))
-                except ErgoframeError as exc:
-                    if require_dask or scheduler or str(exc) != INSTALL_HINT:
-                        raise
-            if engine is not None:
-                result.dashboard = engine.client.dashboard_link
-            emit("start", {"total": len(tasks), "pending": len(todo), "dashboard": result.dashboard,
-                           "where": engine.where if engine else ("this process (Dask is not installed)" if todo else "")})
-            if engine is not None:
-                _, _, as_completed = _dask()
-                token = uuid.uuid4().hex[:8]
-                futures = engine.client.map(run_point, todo, key=[f"ergoframe-{t['name']}-{token}" for t in todo],
-                                            pure=False)
-                by_key = {f.key: t for f, t in zip(futures, todo)}
-                for fut in as_completed(futures):
-                    t = by_key[fut.key]
-                    try:
-                        rec = fut.result()
-                    except Exception as exc:  # noqa: BLE001 — e.g. KilledWorker: the worker died each time
-                        rec = {"point": t["name"], "digest": t["digest"], "status": "failed",
-                               "error": f"the Dask task failed: {_one_line(exc)}", "ran": True}
-                    records[t["name"]] = rec
-                    emit("point", rec)
-            else:
-                for t in todo:
-                    records[t["name"]] = rec = run_point(t)
-                    emit("point", rec)
-        finally:
-            if engine is not None:
-                engine.close()
+            for d in (runs, recs, profs):
+                d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{param('out')} {out}: cannot write there ({exc.strerror or exc})") from None
+        with _SweepLock(out):
             _clean_stale(runs, (p.name for p in points))
-            write_index(result)
-            emit("end", {"index": str(out / "index.csv")})
-        contact_sheet(result, out / "contact_sheet.png")
+            tasks = []
+            for p in points:
+                kwargs = dict(p.draw)
+                if p.profile_text is not None:
+                    prof = profs / p.profile_file
+                    if not prof.is_file() or prof.read_text() != p.profile_text:
+                        write_atomic(prof, p.profile_text.encode())
+                    kwargs["robot"] = str(prof)
+                tasks.append({"name": p.name, "digest": p.digest, "draw": kwargs, "run_dir": str(runs / p.name),
+                              "record": str(recs / f"{p.name}.json"), "retry_failed": retry_failed})
+            records: dict[str, dict] = {}
+            todo = []
+            for t in tasks:
+                rec = finished(t, retry_failed)
+                if rec is None:
+                    todo.append(t)
+                else:
+                    records[t["name"]] = {**rec, "ran": False}
+            result = SweepResult(out=out, records=records, points=list(points))
+            if todo and engine is None:
+                try:
+                    engine = _engine(None, workers, len(todo))
+                except ErgoframeError as exc:
+                    if require_dask or str(exc) != INSTALL_HINT:
+                        raise
+            try:
+                _run(engine, todo, records, emit, result)
+            finally:
+                if engine is not None:
+                    engine.close()
+                    engine = None
+                _clean_stale(runs, (p.name for p in points))
+                write_index(result)
+                emit("end", {"index": str(out / "index.csv")})
+            contact_sheet(result, out / "contact_sheet.png")
+    finally:
+        if engine is not None:
+            engine.close()
     return result
+
+
+def _run(engine: _Engine | None, todo: list[dict], records: dict, emit, result: SweepResult) -> None:
+    """Draw the tasks on the engine's cluster (here, one after another, without one), as they come."""
+    if engine is not None:
+        result.dashboard = engine.client.dashboard_link
+    where = engine.where if engine else ("this process, one point after another (Dask is not installed)" if todo else "")
+    emit("start", {"total": len(result.points), "pending": len(todo), "dashboard": result.dashboard, "where": where})
+    if engine is None:
+        for t in todo:
+            records[t["name"]] = rec = run_point(t)
+            emit("point", rec)
+        return
+    if not todo:
+        return
+    _, _, as_completed = _dask()
+    token = uuid.uuid4().hex[:8]  # keys of this invocation: never an old result the cluster still holds
+    futures = engine.client.map(run_point, todo, key=[f"ergoframe-{t['name']}-{token}" for t in todo], pure=False)
+    by_key = {f.key: t for f, t in zip(futures, todo)}
+    for fut in as_completed(futures):
+        t = by_key[fut.key]
+        try:
+            rec = fut.result()
+        except Exception as exc:  # noqa: BLE001 — e.g. KilledWorker: the point's worker died each time
+            rec = {"point": t["name"], "digest": t["digest"], "status": "failed",
+                   "error": f"the Dask task failed: {_one_line(exc)}", "ran": True}  # no record: retried next time
+        records[t["name"]] = rec
+        emit("point", rec)
 
 
 # -- the index and the contact sheet ---------------------------------------------------------

@@ -15,7 +15,7 @@ import psutil  # noqa: E402  (a dependency of distributed)
 
 from ergoframe.draw import draw  # noqa: E402
 from ergoframe.run import Run  # noqa: E402
-from ergoframe.sweep import load_grid, run_sweep  # noqa: E402
+from ergoframe.sweep import load_grid, local_cluster, run_sweep  # noqa: E402
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -26,10 +26,9 @@ FIXED = "fixed:\n  robot: canvas\n  sample: letter\n  duration: {duration}\n  dt
 @pytest.fixture(scope="module")
 def cluster():
     """Two worker processes, one thread each; after the tests, none of their processes is left."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    lc = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=50)
+    lc = local_cluster(2, dashboard_address=":0")  # as `ergoframe sweep` starts one
     client = Client(lc)
     # the workers and whatever they started (not multiprocessing's resource tracker: it is this
     # process's, and stays with it)
