@@ -49,6 +49,7 @@ import tempfile
 import time
 import uuid
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -184,7 +185,7 @@ def _names(combos: list[dict]) -> list[str]:
         name = "_".join(f"{k}={_text(v)}" for k, v in c.items())
         name = re.sub(r"[^A-Za-z0-9._=+,-]+", "-", name).strip(".-") or "point"
         out.append(name)
-    clash = {n for n in out if out.count(n) > 1}
+    clash = {n for n, c in Counter(out).items() if c > 1}
     for i, (n, c) in enumerate(zip(out, combos)):
         if n in clash or len(n) > 96:
             h = hashlib.sha256(json.dumps(c, sort_keys=True, default=str).encode()).hexdigest()[:8]
@@ -222,7 +223,7 @@ class _Resolver:
 
     def __init__(self, where: str, base: Path, tmp: Path):
         self.where, self.base, self.tmp = where, base, tmp
-        self.profiles: dict[str, tuple[Profile, str | None, str]] = {}
+        self.profiles: dict[str, tuple[Profile, str | None]] = {}
         self.sources: dict[tuple, dict] = {}
 
     def path_like(self, value: Any) -> Any:
@@ -232,8 +233,8 @@ class _Resolver:
             return str((self.base / value).absolute())
         return value
 
-    def profile(self, robot: str, fields: dict[str, Any], at: str) -> tuple[Profile, str | None, str]:
-        """(the profile, its resolved YAML text when fields are set, what draw is given as robot)."""
+    def profile(self, robot: str, fields: dict[str, Any], at: str) -> tuple[Profile, str | None]:
+        """(the profile, its resolved YAML text when the point sets fields)."""
         key = json.dumps([robot, fields], sort_keys=True, default=str)
         if key in self.profiles:
             return self.profiles[key]
@@ -242,7 +243,7 @@ class _Resolver:
         except ErgoframeError as exc:
             raise UsageError(f"{at}: robot: {exc}") from None
         if not fields:
-            got = (base, None, robot)
+            got = (base, None)
         else:
             doc = read_yaml_file(Path(base.source), "robot profile")
             for path, value in fields.items():
@@ -256,7 +257,7 @@ class _Resolver:
             except ErgoframeError as exc:
                 said = str(exc).replace(f"{tmp}: ", "").replace(str(tmp), "the profile")
                 raise UsageError(f"{at}: {said}") from None
-            got = (prof, text, str(tmp))
+            got = (prof, text)
         self.profiles[key] = got
         return got
 
@@ -269,8 +270,8 @@ class _Resolver:
             except ErgoframeError as exc:
                 raise UsageError(f"{at}: {exc}") from None
             ident = {k: v for k, v in given.items() if v is not None}
-            if given["image"] is not None:
-                ident["image_sha256"] = hashlib.sha256(Path(given["image"]).read_bytes()).hexdigest()
+            if given["image"] is not None:  # its bytes, not its path: a moved image is the same drawing
+                ident["image"] = hashlib.sha256(Path(given["image"]).read_bytes()).hexdigest()
             self.sources[key] = ident
         return self.sources[key]
 
@@ -300,7 +301,7 @@ def resolve(points: Iterable[tuple[str, Mapping[str, Any]]], fixed: Mapping[str,
                 robot = r.path_like(robot)
             if options.get("image") is not None:
                 options["image"] = r.path_like(str(options["image"]))
-            profile, text, loaded_as = r.profile(robot, fields, at)
+            profile, text = r.profile(robot, fields, at)
             given = {k: options.get(k) for k in Settings.model_fields if k in DRAW_OPTIONS}
             try:
                 s = Settings.resolve(profile.draw, **given)
@@ -337,8 +338,7 @@ def resolve(points: Iterable[tuple[str, Mapping[str, Any]]], fixed: Mapping[str,
             kwargs = {k: v for k, v in options.items() if v is not None}
             kwargs["robot"] = robot if text is None else None  # set to the profile's file when the sweep runs
             out.append(Point(name=name, values=dict(values), draw=kwargs, digest=digest, profile_text=text))
-    names = [p.name for p in out]
-    dup = next((n for n in names if names.count(n) > 1), None)
+    dup = next((n for n, c in Counter(p.name for p in out).items() if c > 1), None)
     if dup is not None:
         raise UsageError(f"{where}: two points are both named {dup!r}")
     return out
@@ -397,7 +397,7 @@ def run_point(task: Mapping[str, Any]) -> dict:
     try:
         res = draw(**task["draw"], out=task["run_dir"], overwrite=True)
         rec.update(status="done", summary_sha256=_sha256(Path(res.out) / "summary.json"),
-                   plan_seconds=res.record.plan_seconds)
+                   metric_final=res.record.metric_final, plan_seconds=res.record.plan_seconds)
     except Exception as exc:  # noqa: BLE001 — recorded; KeyboardInterrupt and stops still end the worker
         rec.update(status="failed", error=_one_line(exc))
     rec["wall_seconds"] = time.perf_counter() - t0
@@ -783,7 +783,8 @@ class ConsoleProgress:
                 if data.get("status") != "done":
                     self.bar.write(f"{data['point']}: failed: {data.get('error')}", file=self.stream)
             elif data.get("status") == "done":
-                self._say(f"{data['point']}: done in {data.get('wall_seconds', 0):.1f} s")
+                eps = f": ε = {data['metric_final']:.3g}" if "metric_final" in data else ""
+                self._say(f"{data['point']}{eps}, done in {data.get('wall_seconds', 0):.1f} s")
             else:
                 self._say(f"{data['point']}: failed: {data.get('error')}")
         elif event == "end" and self.bar is not None:

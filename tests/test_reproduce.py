@@ -3,6 +3,8 @@ import json
 
 import pytest
 
+pytestmark = pytest.mark.timeout(600)  # the planning of 60 s drawings, on a shared machine
+
 from ergoframe.draw import draw
 from ergoframe.reproduce import Cell, letter_distances, metric_at, reproduce, separation_time
 
@@ -51,6 +53,18 @@ def test_reproduce_writes_figures_table_and_claims(tmp_path):
     # a cell's ε in the table is the run's own summary, recomputable from its files
     s = json.loads((out / "runs" / "N-cfec-single_integrator" / "summary.json").read_text())
     assert f"{s['metric_final']:.3g}" in table
+    # the cells ran as a sweep on a local Dask cluster: its index lists them, and no worker is left
+    import csv
+
+    import psutil
+
+    with open(out / "index.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["point"], r["status"]) for r in rows] == [(c.key, "done") for c in cells]
+    assert float(rows[0]["metric_final"]) == s["metric_final"]
+    assert (out / "contact_sheet.png").is_file()
+    left = [p for p in psutil.Process().children(recursive=True) if "resource_tracker" not in " ".join(p.cmdline())]
+    assert not left, [p.cmdline() for p in left]
 
 
 def test_the_grid_is_data_and_reproduce_names_no_plugin(tmp_path):
@@ -77,10 +91,34 @@ def test_the_grid_is_data_and_reproduce_names_no_plugin(tmp_path):
                     " controller: cfec}\n")
     out = reproduce(tmp_path / "out", grid=path)
     claims = json.loads((out / "claims.json").read_text())["claims"]
+    run = out / "runs" / "E-cfec-double_integrator" / "summary.json"
+    stamp, said = run.stat().st_mtime_ns, (out / "claims.json").read_text()
+    events = []
+    assert reproduce(tmp_path / "out", grid=path, progress=lambda e, d: events.append((e, d))) == out
+    # the second time the finished cell is kept, not drawn again: the same claims from the same run
+    assert events[0] == ("start", {"total": 1, "pending": 0, "dashboard": None, "where": ""})
+    assert run.stat().st_mtime_ns == stamp and (out / "claims.json").read_text() == said
     assert claims == [{"id": "a:E", "claim": "cfec is lowest (E, 2 s)", "holds": True,
                        "numbers": {"cfec": claims[0]["numbers"]["cfec"]}}]
     assert "| E | double_integrator |" in (out / "table.md").read_text()
     assert (out / "figures" / "E_double_integrator.png").is_file()
+
+
+def test_without_dask_reproduce_draws_the_cells_in_its_own_process(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text("robot: canvas\nduration: 1\nimages: {E: {text: E}}\ncontrollers: [cfec]\n"
+                    "dynamics: [single_integrator]\nsnapshots: [1]\n")
+    code = ("import sys\nfor m in ('dask', 'distributed'): sys.modules[m] = None  # as if not installed\n"
+            "from ergoframe.cli import main\n"
+            f"sys.exit(main(['reproduce', '--grid', {str(path)!r}, '--out', {str(tmp_path / 'out')!r}]))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "on this process, one point after another (Dask is not installed)" in p.stdout
+    assert "E-cfec-single_integrator: ε = " in p.stdout and "dashboard" not in p.stdout
+    assert "| E | single_integrator |" in (tmp_path / "out" / "table.md").read_text()
 
 
 def test_a_bad_grid_names_the_file_and_field(tmp_path):
