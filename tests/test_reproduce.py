@@ -104,23 +104,6 @@ def test_the_grid_is_data_and_reproduce_names_no_plugin(tmp_path):
     assert (out / "figures" / "E_double_integrator.png").is_file()
 
 
-def test_without_dask_reproduce_draws_the_cells_in_its_own_process(tmp_path):
-    import subprocess
-    import sys
-
-    path = tmp_path / "tiny.yaml"
-    path.write_text("robot: canvas\nduration: 1\nimages: {E: {text: E}}\ncontrollers: [cfec]\n"
-                    "dynamics: [single_integrator]\nsnapshots: [1]\n")
-    code = ("import sys\nfor m in ('dask', 'distributed'): sys.modules[m] = None  # as if not installed\n"
-            "from ergoframe.cli import main\n"
-            f"sys.exit(main(['reproduce', '--grid', {str(path)!r}, '--out', {str(tmp_path / 'out')!r}]))\n")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert "on this process, one point after another (Dask is not installed)" in p.stdout
-    assert "E-cfec-single_integrator: ε = " in p.stdout and "dashboard" not in p.stdout
-    assert "| E | single_integrator |" in (tmp_path / "out" / "table.md").read_text()
-
-
 def test_a_bad_grid_names_the_file_and_field(tmp_path):
     from ergoframe.errors import ProfileError, UsageError
     from ergoframe.reproduce import load_grid

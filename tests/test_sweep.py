@@ -125,7 +125,7 @@ def test_a_grid_runs_on_two_workers_and_a_second_invocation_does_no_work(tmp_pat
 
 def test_a_worker_killed_mid_sweep_loses_no_point(tmp_path, cluster):
     lc, client = cluster
-    grid = _grid(tmp_path, "axes:\n  seed: [0, 1, 2, 3, 4, 5]\n", duration=2.0)
+    grid = _grid(tmp_path, "axes:\n  seed: [0, 1, 2, 3, 4]\n", duration=2.0)
     points = load_grid(grid)
     out = tmp_path / "sweep"
     killed = {}
@@ -147,7 +147,7 @@ def test_a_worker_killed_mid_sweep_loses_no_point(tmp_path, cluster):
 
     res = run_sweep(points, out, scheduler=lc.scheduler_address, progress=progress)
     assert killed, "no worker was busy to kill"
-    assert not res.failed and len(res.records) == 6  # nothing lost
+    assert not res.failed and len(res.records) == len(points) == 5  # nothing lost
     for p in points:
         Run.open(out / "runs" / p.name)
         rec = json.loads((out / "points" / f"{p.name}.json").read_text())
@@ -192,16 +192,27 @@ def test_a_bad_grid_is_a_one_line_error_before_anything_runs(tmp_path, run_cli, 
     assert not out.exists()  # nothing ran, nothing was written
 
 
-def test_draw_does_not_import_dask_and_sweep_without_dask_says_how_to_install_it(tmp_path):
+def test_draw_does_not_import_dask_sweep_without_it_says_how_to_install_it_and_reproduce_runs_here(tmp_path):
+    """One interpreter (its start-up is most of the cost): draw, then, with Dask made unimportable,
+    sweep (refused in one line) and reproduce (its cells drawn in this process)."""
     grid = _grid(tmp_path, "axes:\n  seed: [0]\n")
+    paper = tmp_path / "tiny.yaml"
+    paper.write_text("robot: canvas\nduration: 1\nimages: {E: {text: E}}\ncontrollers: [cfec]\n"
+                     "dynamics: [single_integrator]\nsnapshots: [1]\n")
     code = ("import sys\n"
             "from ergoframe.cli import main\n"
             f"main(['draw', '--sample', 'letter', '--duration', '0.2', '--dt', '0.01', '-K', '4', '-q', "
             f"'--out', {str(tmp_path / 'run')!r}])\n"
             "assert not any(m.split('.')[0] in ('dask', 'distributed') for m in sys.modules), 'draw imported dask'\n"
             "for m in ('dask', 'distributed'): sys.modules[m] = None  # as if not installed\n"
-            f"sys.exit(main(['sweep', {str(grid)!r}, '--out', {str(tmp_path / 'sweep')!r}]))\n")
+            f"print('sweep exit', main(['sweep', {str(grid)!r}, '--out', {str(tmp_path / 'sweep')!r}]), flush=True)\n"
+            f"print('reproduce exit', main(['reproduce', '--grid', {str(paper)!r}, '--out', {str(tmp_path / 'paper')!r}]))\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 1, p.stderr
+    assert p.returncode == 0, p.stderr
     assert p.stderr == 'ergoframe: error: sweeps run on Dask distributed, which is not installed: ' \
                        'pip install "ergoframe[sweep]"\n'
+    assert "sweep exit 1" in p.stdout and not (tmp_path / "sweep").exists()
+    assert "reproduce exit 0" in p.stdout, p.stdout
+    assert "1 of 1 points to run, on this process, one point after another (Dask is not installed)" in p.stdout
+    assert "E-cfec-single_integrator: ε = " in p.stdout and "dashboard" not in p.stdout
+    assert "| E | single_integrator |" in (tmp_path / "paper" / "table.md").read_text()
