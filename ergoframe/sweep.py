@@ -522,7 +522,7 @@ def local_cluster(n_workers: int, **kwargs):
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k not in _THREAD_VARS}
     options = {"n_workers": n_workers, "threads_per_worker": 1, "processes": True,
-               "dashboard_address": "127.0.0.1:8787", "silence_logs": logging.ERROR, **kwargs}
+               "dashboard_address": "127.0.0.1:8787", "silence_logs": logging.CRITICAL, **kwargs}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "port 8787 is in use, using another": the address is printed anyway
         return LocalCluster(**options)
@@ -592,6 +592,7 @@ def run_sweep(points: list[Point], out: str | Path, scheduler: str | None = None
                 except ErgoframeError as exc:
                     if require_dask or str(exc) != INSTALL_HINT:
                         raise
+            started = time.time()
             try:
                 _run(engine, todo, records, emit, result)
             finally:
@@ -599,6 +600,9 @@ def run_sweep(points: list[Point], out: str | Path, scheduler: str | None = None
                     engine.close()
                     engine = None
                 _clean_stale(runs, (p.name for p in points))
+                for t in todo:  # stopped early: what the workers finished before they were told to stop
+                    if t["name"] not in records and (rec := finished(t, retry_failed)) is not None:
+                        records[t["name"]] = {**rec, "ran": Path(t["record"]).stat().st_mtime >= started}
                 write_index(result)
                 emit("end", {"index": str(out / "index.csv")})
             contact_sheet(result, out / "contact_sheet.png")
