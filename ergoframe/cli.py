@@ -311,21 +311,59 @@ def cmd_list(a) -> int:
     return 0
 
 
+class _SweepProgress:
+    """A sweep's progress (ergoframe.sweep.run_sweep): where it runs and Dask's dashboard, then a
+    tqdm bar for the whole sweep on a terminal, else a line per point."""
+
+    def __init__(self, quiet: bool):
+        self.quiet, self.bar = quiet, None
+
+    def say(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text)
+        elif not self.quiet:
+            print(text, flush=True)
+
+    def __call__(self, event: str, data: dict) -> None:
+        if event == "start" and not self.quiet:
+            total, pending = data["total"], data["pending"]
+            if not pending:
+                return self.say(f"all {total} points are finished already; nothing to run")
+            before = f" ({total - pending} finished before)" if pending < total else ""
+            self.say(f"{pending} of {total} points to run{before}, on {data['where']}")
+            if data.get("dashboard"):
+                self.say(f"Dask dashboard: {data['dashboard']}")
+            if sys.stdout.isatty():
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=pending, desc="sweep", unit="point")
+        elif event == "point" and not self.quiet:
+            if self.bar is not None:
+                self.bar.update(1)
+            if data.get("status") != "done":
+                self.say(f"{data['point']}: failed: {data.get('error')}")
+            elif self.bar is None:
+                eps = f": ε = {data['metric_final']:.3g}" if "metric_final" in data else ""
+                self.say(f"{data['point']}{eps}, done in {data.get('wall_seconds', 0):.1f} s")
+        elif event == "end" and self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def cmd_reproduce(a) -> int:
     from .reproduce import reproduce
-    from .sweep import ConsoleProgress
 
-    out = reproduce(a.out, duration=a.duration, progress=ConsoleProgress(a.quiet), grid=a.grid,
+    out = reproduce(a.out, duration=a.duration, progress=_SweepProgress(a.quiet), grid=a.grid,
                     scheduler=a.scheduler, workers=a.workers)
     print(out if a.quiet else f"figures, table.md and claims.json written to {out}")
     return 0
 
 
 def cmd_sweep(a) -> int:
-    from .sweep import ConsoleProgress, load_grid, run_sweep
+    from .sweep import load_grid, run_sweep
 
     res = run_sweep(load_grid(a.grid), a.out, scheduler=a.scheduler, workers=a.workers,
-                    progress=ConsoleProgress(a.quiet), retry_failed=a.retry_failed)
+                    progress=_SweepProgress(a.quiet), retry_failed=a.retry_failed)
     failed = res.failed
     if a.quiet:
         print(res.out / "index.csv")

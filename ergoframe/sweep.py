@@ -44,7 +44,6 @@ import math
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 import uuid
@@ -67,7 +66,7 @@ from .score import Scorecard
 from .target import CONTRASTS
 
 __all__ = ["Point", "SweepResult", "load_grid", "resolve", "run_sweep", "run_point", "DRAW_OPTIONS",
-           "INSTALL_HINT", "ConsoleProgress", "INDEX_COLUMNS"]
+           "INSTALL_HINT", "INDEX_COLUMNS", "local_cluster"]
 
 INSTALL_HINT = 'sweeps run on Dask distributed, which is not installed: pip install "ergoframe[sweep]"'
 MAX_POINTS = 100_000  # a grid larger than this is a typo in an axis, not an experiment
@@ -752,45 +751,3 @@ def contact_sheet(result: SweepResult, path: Path, tile: int = 220) -> Path:
     sheet.save(tmp)
     os.replace(tmp, path)
     return path
-
-
-# -- on a terminal -----------------------------------------------------------------------------
-class ConsoleProgress:
-    """``progress`` for :func:`run_sweep` on a terminal: where it runs and Dask's dashboard,
-    then a tqdm bar for the whole sweep (a line per point when stdout is not a terminal)."""
-
-    def __init__(self, quiet: bool = False, stream=None):
-        self.quiet, self.stream = quiet, stream or sys.stdout
-        self.bar = None
-
-    def _say(self, text: str) -> None:
-        if not self.quiet:
-            print(text, file=self.stream, flush=True)
-
-    def __call__(self, event: str, data: dict) -> None:
-        if event == "start":
-            done = data["total"] - data["pending"]
-            if not data["pending"]:
-                self._say(f"all {data['total']} points are finished already; nothing to run")
-                return
-            self._say(f"{data['pending']} of {data['total']} points to run"
-                      + (f" ({done} finished before)" if done else "") + f", on {data['where']}")
-            if data.get("dashboard"):
-                self._say(f"Dask dashboard: {data['dashboard']}")
-            if not self.quiet and self.stream.isatty():
-                from tqdm import tqdm
-
-                self.bar = tqdm(total=data["pending"], desc="sweep", unit="point", file=self.stream)
-        elif event == "point":
-            if self.bar is not None:
-                self.bar.update(1)
-                if data.get("status") != "done":
-                    self.bar.write(f"{data['point']}: failed: {data.get('error')}", file=self.stream)
-            elif data.get("status") == "done":
-                eps = f": ε = {data['metric_final']:.3g}" if "metric_final" in data else ""
-                self._say(f"{data['point']}{eps}, done in {data.get('wall_seconds', 0):.1f} s")
-            else:
-                self._say(f"{data['point']}: failed: {data.get('error')}")
-        elif event == "end" and self.bar is not None:
-            self.bar.close()
-            self.bar = None
