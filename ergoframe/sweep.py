@@ -104,7 +104,11 @@ class Point:
 
     @property
     def profile_file(self) -> str | None:
-        return f"{self.digest[:16]}.yaml" if self.profile_text is not None else None
+        """Its resolved profile's file name in ``DIR/profiles``: named by its content, so the
+        points that share a profile share the file."""
+        if self.profile_text is None:
+            return None
+        return f"{hashlib.sha256(self.profile_text.encode()).hexdigest()[:16]}.yaml"
 
 
 def _key(name: str) -> str:
