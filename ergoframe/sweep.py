@@ -713,19 +713,39 @@ def write_index(result: SweepResult) -> list[dict]:
     return rows
 
 
+def _label_lines(pen, font, name: str, note: str, width: int) -> list[str]:
+    """The point's name over at most two lines (broken between settings), then ``note``; each
+    line cut to ``width`` pixels."""
+    def fit(text: str) -> str:
+        if pen.textlength(text, font=font) <= width:
+            return text
+        while text and pen.textlength(text + "…", font=font) > width:
+            text = text[:-1]
+        return text + "…"
+
+    lines, line = [], ""
+    for part in name.split("_"):
+        cand = f"{line}_{part}" if line else part
+        if line and pen.textlength(cand, font=font) > width and len(lines) < 1:
+            lines.append(line)
+            cand = part
+        line = cand
+    lines.append(line)
+    return [fit(t) for t in (*lines, note) if t]
+
+
 def contact_sheet(result: SweepResult, path: Path, tile: int = 220) -> Path:
     """Every point's drawing.png, labelled with its name and ε (a failed point: its error)."""
+    from matplotlib import font_manager
     from PIL import Image, ImageDraw, ImageFont
 
     points = result.points[:SHEET_TILES]
     cols = max(1, min(len(points), math.ceil(math.sqrt(len(points)))))
     rows = max(1, math.ceil(len(points) / cols))
-    label_h = 44
+    label_h = 52
     sheet = Image.new("RGB", (cols * tile, rows * (tile + label_h)), "white")
-    from matplotlib import font_manager
-
     try:  # matplotlib's own DejaVu Sans: it has ε, which PIL's default font lacks
-        font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 12)
+        font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 11)
     except OSError:
         font = ImageFont.load_default()
     pen = ImageDraw.Draw(sheet)
@@ -736,21 +756,18 @@ def contact_sheet(result: SweepResult, path: Path, tile: int = 220) -> Path:
         if rec.get("status") == "done" and drawing.is_file():
             with Image.open(drawing) as im:
                 im = im.convert("RGB")
-                im.thumbnail((tile - 8, tile - 8))
+                im.thumbnail((tile - 12, tile - 12))
                 sheet.paste(im, (x + (tile - im.width) // 2, y + (tile - im.height) // 2))
+            pen.rectangle((x + 4, y + 4, x + tile - 5, y + tile - 5), outline=(200, 200, 200))
             try:
-                eps = f"ε = {Run.open(result.run(p.name)).summary.metric_final:.3g}"
+                note = f"ε = {Run.open(result.run(p.name)).summary.metric_final:.3g}"
             except ErgoframeError:
-                eps = ""
-            lines = [p.name, eps]
+                note = ""
         else:
-            pen.rectangle((x + 4, y + 4, x + tile - 4, y + tile - 4), fill=(235, 235, 235))
-            why = rec.get("error") or ("not run" if not rec else rec.get("status", ""))
-            lines = [p.name, f"{rec.get('status', 'pending')}: {why}"]
-        for j, text in enumerate(lines):
-            if len(text) > 34:
-                text = text[:33] + "…"
-            pen.text((x + 6, y + tile + 2 + 16 * j), text, fill=(0, 0, 0), font=font)
+            pen.rectangle((x + 4, y + 4, x + tile - 5, y + tile - 5), fill=(235, 235, 235))
+            note = f"{rec.get('status', 'pending')}: {rec.get('error') or 'not run'}"
+        for j, text in enumerate(_label_lines(pen, font, p.name, note, tile - 10)):
+            pen.text((x + 5, y + tile + 1 + 15 * j), text, fill=(0, 0, 0), font=font)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     sheet.save(tmp)
     os.replace(tmp, path)
