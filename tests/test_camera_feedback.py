@@ -111,8 +111,6 @@ def test_the_rectified_camera_shows_the_simulated_ink(watched):
     assert 0.0 <= d.min() and d.max() <= 1.0 and np.isfinite(d).all()
     assert abs(W / H - ink.shape[1] / ink.shape[0]) < 0.02  # the canvas's aspect
     ref = cv2.resize(ink, (W, H), interpolation=cv2.INTER_AREA)
-    corr = np.corrcoef(d.ravel(), ref.ravel())[0, 1]
-    mae = np.abs(d - ref).mean()
     assert np.corrcoef(d.ravel(), ref.ravel())[0, 1] > 0.9
     # The camera's two resamplings (ink → image → canvas) spread a line over about a pixel:
     # compared after a 1 px blur, ink misplaced by 2 px gives 0.63 and 0.6 × the mean.
