@@ -283,7 +283,13 @@ def _dynamics_checks(name: str) -> Iterator[Check]:
 
 # -- backends and robots ---------------------------------------------------------------------
 def _robot_checks(robot: str) -> Iterator[Check]:
-    """A short real run with the profile; the run directory must meet the contract."""
+    """A short real run with the profile; the run directory must meet the contract.
+
+    A backend may offer more (all optional, found by name): ``conformance_limits(run_dir)``
+    lists what in the run breaks the robot's limits; ``conformance_params(kind, params)`` gives
+    backend-parameter overrides for ``"unreachable"`` (a placement the robot cannot reach: the
+    run must be refused before anything is written) and ``"paced"`` (streaming at the robot's
+    pace: SIGTERM mid-stream must stop it safely, exit 128 + 15, no run directory)."""
     state: dict = {}
 
     def run():
@@ -322,17 +328,97 @@ def _robot_checks(robot: str) -> Iterator[Check]:
     yield Check("robot", robot, "writes_the_run_contract", contract)
     yield Check("robot", robot, "metric_recomputes_from_files", recomputes)
 
+    from .profile import build, load_profile
+
+    try:
+        prof = load_profile(robot)
+        backend = build("backend", prof.backend.name, prof)
+    except ErgoframeError:
+        return  # the run checks above report it
+    limits = getattr(backend, "conformance_limits", None)
+    overrides = getattr(type(backend), "conformance_params", None)
+    if limits is not None:
+        def within_limits():
+            bad = limits(run().out)
+            assert not bad, "; ".join(bad)
+
+        yield Check("robot", robot, "stays_within_limits", within_limits)
+    if overrides is not None and overrides("unreachable", backend.params) is not None:
+        def refuses_unreachable():
+            from .draw import draw
+
+            d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+            try:
+                draw(robot, text="N", duration=2.0, coefficients=6, out=d / "run",
+                     backend_params=overrides("unreachable", backend.params))
+            except PlanningError as exc:
+                assert "\n" not in str(exc) and "reach" in str(exc), f"the refusal must say why in one line: {exc}"
+            else:
+                raise AssertionError("an unreachable placement was drawn instead of refused")
+            assert not (d / "run").exists() and not any(d.iterdir()), "a refused run left files"
+
+        yield Check("robot", robot, "refuses_what_it_cannot_reach", refuses_unreachable)
+    if overrides is not None and overrides("paced", backend.params) is not None:
+        def stops_on_sigterm():
+            _stop_mid_stream(robot, overrides("paced", backend.params))
+
+        yield Check("robot", robot, "stops_safely_on_sigterm", stops_on_sigterm)
+
+
+_STOP_CHILD = """
+import json, sys
+from ergoframe.draw import draw
+from ergoframe.errors import ErgoframeError
+try:
+    draw(sys.argv[1], text="N", duration=10.0, coefficients=6, out=sys.argv[2], backend_params=json.loads(sys.argv[3]))
+except ErgoframeError as exc:
+    sys.stderr.write(f"{exc}\\n")
+    sys.exit(getattr(exc, "exit_code", 1))
+"""
+
+
+def _stop_mid_stream(robot: str, params: dict, delays=(2.5, 6.0, 12.0), timeout: float = 120.0) -> None:
+    """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its run
+    directory is being written (planning is over) and a moment has passed. The backend must
+    stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing left
+    behind. A signal that came before the stream began (SIGTERM's default: the child is
+    killed; the IK and timing of a loaded machine took longer) is tried again a little later."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    err = ""
+    for delay in delays:
+        d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+        p = subprocess.Popen([sys.executable, "-c", _STOP_CHILD, robot, str(d / "run"), json.dumps(params)],
+                             cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            t0 = time.monotonic()
+            while not any(x.name.endswith(".partial") for x in d.iterdir()):
+                assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
+                assert time.monotonic() - t0 < timeout, "the run never started executing"
+                time.sleep(0.05)
+            time.sleep(delay)  # into the stream
+            assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
+            p.send_signal(signal.SIGTERM)
+            _, err = p.communicate(timeout=60)
+        finally:
+            p.kill()
+        if p.returncode == -signal.SIGTERM:
+            continue  # it came before the stream's handlers were installed
+        lines = [ln for ln in err.splitlines() if "DeprecationWarning" not in ln]
+        assert p.returncode == 128 + signal.SIGTERM, f"exit {p.returncode}, expected 143: {err[-500:]}"
+        assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and "stream" in lines[0], err[-1000:]
+        assert not (d / "run").exists(), "a stopped run left a run directory"
+        return
+    raise AssertionError(f"SIGTERM never reached the stream (it came before it began each time){err[-300:]}")
+
 
 def _backend_checks(name: str) -> Iterator[Check]:
     from .profile import load_profile, profile_paths
 
-    profiles = []
-    for robot, (path, _) in profile_paths().items():
-        try:
-            if load_profile(path).backend.name == name:
-                profiles.append(robot)
-        except ErgoframeError:
-            continue
     cls = registry.load("backend", name)
 
     def declared_flags():
@@ -342,12 +428,21 @@ def _backend_checks(name: str) -> Iterator[Check]:
         assert not unknown, f"cli_params names {unknown}, which are not fields of {cls.Params.__name__}"
 
     yield Check("backend", name, "cli_params_are_params", declared_flags)
+    if getattr(cls, "alias_of", None):
+        return  # a deprecated name: its profiles moved to the backend it stands for, checked there
+    profiles = []
+    for robot, (path, _) in profile_paths().items():
+        try:
+            if load_profile(path).backend.name == name:
+                profiles.append(robot)
+        except ErgoframeError:
+            continue
     if not profiles:
         def no_profile():
             raise AssertionError(f"no installed robot profile uses backend '{name}'; ship one to check it")
 
         yield Check("backend", name, "has_a_profile", no_profile)
-    for robot in profiles[:1]:
+    for robot in profiles:  # every profile: each is a different robot (another arm, another dialect)
         for c in _robot_checks(robot):
             yield Check("backend", name, f"{c.name}[{robot}]", c.fn)
 

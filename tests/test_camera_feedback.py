@@ -19,8 +19,8 @@ from ergoframe.interfaces import Job, Observer, Plan, Problem
 from ergoframe.profile import build, load_profile
 from ergoframe.run import RunDir, read_csv
 from ergoframe.target import Target, render_text
-from ergoframe_plugins.backends.baxter.planning import PHASES
-from ergoframe_plugins.backends.baxter_sim.camera import CameraObserver
+from ergoframe_plugins.backends.arm.planning import PHASES
+from ergoframe_plugins.backends.arm_sim.camera import CameraObserver
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "robots" / "baxter_sim.yaml"

@@ -193,7 +193,7 @@ def one_line(err: str) -> str:
 
 def pen_heights(q: np.ndarray) -> np.ndarray:
     """The pen tip's height above the board for joint rows ``q``, by forward kinematics."""
-    from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+    from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
 
     pipe = BaxterPipeline(BaxterParams())
     prof = yaml.safe_load((ROOT / "robots/baxter.yaml").read_text())
@@ -205,7 +205,7 @@ def pen_heights(q: np.ndarray) -> np.ndarray:
 def check_braked_and_lifted(got: dict, stop_tick: int) -> None:
     """After ``stop_tick`` the received commands brake to standstill within the limits and
     then lift the pen off the board."""
-    from ergoframe_plugins.backends.baxter import BaxterParams, BaxterPipeline
+    from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
 
     lim = BaxterPipeline(BaxterParams()).limits
     q, dt = got["q"], 0.01
@@ -279,7 +279,7 @@ PREPARE = """
 import json, sys
 from ergoframe import registry
 from ergoframe.errors import TransportError
-from ergoframe_plugins.backends.baxter import BaxterParams
+from ergoframe_plugins.backends.arm import BaxterParams
 tr = registry.load("transport", "ros")(**json.loads(sys.argv[1]))
 start = list(BaxterParams().start_posture)
 try:

@@ -24,11 +24,12 @@ import numpy as np
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Observer
 
-from ..baxter.planning import Motion
-from ..baxter.stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
+from ..arm.planning import Motion
+from ..arm.stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
 from .chunks import ChunkPlanner
 from .ink import INK_RGB, InkGrid
 from .simulation import Simulation
+from .view import camera_view
 from .world import SimWorld, project
 
 __all__ = ["BoardRectifier", "CameraObserver"]
@@ -95,7 +96,7 @@ def _coverage(d: np.ndarray) -> np.ndarray:
 
 
 class CameraObserver(Observer):
-    """The simulated Baxter drawing a replan period at a time, seen by the simulated camera."""
+    """The simulated arm drawing a replan period at a time, seen by the simulated camera."""
 
     def __init__(self, backend, job):
         self.backend, self.job = backend, job
@@ -223,17 +224,18 @@ class CameraObserver(Observer):
 
     def _calibrate(self, world: SimWorld) -> None:
         job = self.job
-        self.sim = Simulation(world, self.pipe, self.p, job, Motion([], self.pipe.dt, self.chunks.board,
-                                                                    self.pipe.limits))
-        self._xy = None
         c = self.p.camera
-        view, proj = world.matrices(c.eye, c.target, c.up, c.fov, c.width, c.height)
+        eye, target, up = camera_view(self.pipe, c, self.chunks.board, world)
+        self.sim = Simulation(world, self.pipe, self.p, job, Motion([], self.pipe.dt, self.chunks.board,
+                                                                    self.pipe.limits), (eye, target, up))
+        self._xy = None
+        view, proj = world.matrices(eye, target, up, c.fov, c.width, c.height)
         world.hide_unseen_base(c.width, c.height, view, proj)
         # Only the pixels around the drawing area are read out (a region of interest).
         corners = project(self.sim.area_corners(), view, proj, c.width, c.height)
         if not ((corners >= 0).all() and (corners[:, 0] <= c.width).all() and (corners[:, 1] <= c.height).all()):
             raise PlanningError(f"the drawing area is not wholly in the camera's picture (backend.params.camera: "
-                                f"eye {list(c.eye)}, target {list(c.target)}, fov {c.fov:g}); camera feedback "
+                                f"eye {np.round(eye, 3).tolist()}, target {np.round(target, 3).tolist()}, fov {c.fov:g}); camera feedback "
                                 "needs to see all of it")
         u0, v0 = np.maximum(np.floor(corners.min(0)).astype(int) - ROI_MARGIN_PX, 0)
         u1, v1 = np.minimum(np.ceil(corners.max(0)).astype(int) + ROI_MARGIN_PX, (c.width, c.height))

@@ -1,4 +1,5 @@
-"""The ``baxter`` backend: a planned canvas path → a solved, timed, jerk-limited joint stream.
+"""The ``arm`` backend: a planned canvas path → a solved, timed, jerk-limited joint stream for
+any serial arm of 5 to 7 moving joints described by its profile (docs/arms.md).
 
 The pipeline (pipeline.py) solves, streams and evaluates; this backend puts each command on
 the wire through its transport and writes what the run leaves: joints.csv and the summary.
@@ -10,23 +11,23 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ergoframe import registry
-from ergoframe.errors import PlanningError
+from ergoframe.errors import PlanningError, deprecated
 from ergoframe.interfaces import Backend, Execution
 
-from .params import BaxterParams
-from .pipeline import BaxterPipeline, motion_summary
+from .params import ArmParams, BaxterParams
+from .pipeline import ArmPipeline, motion_summary
 from .planning import PHASES, Motion, _check_clearance, _joint_move
 from .timing import parametrize
 from .stream import StopRequest, StreamResult, StreamStopped, stop_on_signals
 
-__all__ = ["BaxterBackend"]
+__all__ = ["ArmBackend", "BaxterBackend"]
 
 
-class BaxterBackend(Backend):
-    """Baxter drawing on a vertical board: see docs/baxter.md."""
+class ArmBackend(Backend):
+    """A serial arm drawing on a board, every robot fact from the profile: see docs/arms.md."""
 
-    name = "baxter"
-    Params = BaxterParams
+    name = "arm"
+    Params = ArmParams
     renamed_params: ClassVar[dict[str, str]] = {"pen_speed": "approach_speed"}  # old → new
 
     def __init__(self, _where: str = "", **params: Any):
@@ -35,8 +36,43 @@ class BaxterBackend(Backend):
         cls = registry.load("transport", tp.name)
         self.transport = cls(_where=f"{_where}.transport.params" if _where else "transport.params", **tp.params)
 
-    def pipeline(self) -> BaxterPipeline:
-        return BaxterPipeline(self.params)
+    def pipeline(self) -> ArmPipeline:
+        return ArmPipeline(self.params)
+
+    @classmethod
+    def conformance_params(cls, kind: str, params) -> dict | None:
+        """Backend-parameter overrides for the conformance suite: ``unreachable`` (a board far
+        out of reach), ``paced`` (streaming at the robot's pace, so a signal lands mid-stream)."""
+        if kind == "unreachable":
+            board = params.board.model_dump()
+            board["center"] = [10.0 * (1.0 + abs(c)) for c in board["center"]]
+            return {"board": board}
+        if kind == "paced":
+            return {"transport": {"name": "file", "params": {"realtime": True}}}
+        return None
+
+    def conformance_limits(self, run_dir) -> list[str]:
+        """What in a run's joints.csv breaks this profile's limits (position, and velocity from
+        the commanded positions' differences); empty when nothing does."""
+        from ergoframe.run import read_csv  # noqa: PLC0415
+
+        cols = read_csv(run_dir / "joints.csv")
+        lo, hi, vel = self.params.limits_arrays()[:3]
+        Q = np.stack([cols[j] for j in self.params.joints], 1)
+        qd = np.abs(np.diff(Q, axis=0)) / np.diff(cols["t"])[:, None]
+        bad = []
+        for i, j in enumerate(self.params.joints):
+            if Q[:, i].min() < lo[i] - 1e-9 or Q[:, i].max() > hi[i] + 1e-9:
+                bad.append(f"{j} leaves [{lo[i]:.3f}, {hi[i]:.3f}]: {Q[:, i].min():.3f} … {Q[:, i].max():.3f}")
+            if qd[:, i].max() > vel[i] * 1.001:
+                bad.append(f"{j} moves at {qd[:, i].max():.3f} rad/s, over its {vel[i]:g}")
+        return bad
+
+    def place(self, size: tuple[float, float], **options: float) -> str:
+        """A board this arm reaches everywhere with margin, as a profile excerpt (place.py)."""
+        from .place import excerpt, place  # noqa: PLC0415 - only `ergoframe place` needs it
+
+        return excerpt(place(self.params, size, **options))
 
     def execute(self, plan, job, run_dir):
         pipe = self.pipeline()
@@ -50,7 +86,7 @@ class BaxterBackend(Backend):
                          pen_down=None if ev["pen"].all() else ev["pen"],
                          summary=self._summary(motion, ev, res), seconds=float(res.t[-1]))
 
-    def _stream(self, pipe: BaxterPipeline, motion: Motion, run_dir) -> StreamResult:
+    def _stream(self, pipe: ArmPipeline, motion: Motion, run_dir) -> StreamResult:
         """Every command through the transport; StreamStopped (no run written) after a safe stop."""
         tr = self.transport
         names = pipe.joint_names
@@ -87,7 +123,8 @@ class BaxterBackend(Backend):
 
     def _summary(self, motion: Motion, ev: dict[str, Any], res: StreamResult) -> dict[str, Any]:
         return {
-            "arm": self.params.arm,
+            "arm": self.params.robot_label,
+            "joints": list(self.params.joints),
             "control_rate": self.params.control_rate,
             "tracking_rms_mm": ev["tracking_rms_mm"],
             "tracking_max_mm": ev["tracking_max_mm"],
@@ -102,7 +139,21 @@ class BaxterBackend(Backend):
         }
 
 
-def _approach_from(pipe: BaxterPipeline, motion: Motion, q0: np.ndarray) -> None:
+class BaxterBackend(ArmBackend):
+    """The ``baxter`` backend of earlier releases: the arm backend with Baxter's facts filled in
+    from ``arm`` and ``pen_length``. Deprecated: use ``backend: {name: arm}`` (robots/baxter.yaml)."""
+
+    name = "baxter"
+    Params = BaxterParams
+    alias_of = "arm"  # the conformance suite checks the backend it stands for
+
+    def __init__(self, _where: str = "", **params: Any):
+        deprecated("backend 'baxter' is deprecated: use backend 'arm' with the Baxter facts of robots/baxter.yaml "
+                   "(the old name is accepted until the next release)")
+        super().__init__(_where, **params)
+
+
+def _approach_from(pipe: ArmPipeline, motion: Motion, q0: np.ndarray) -> None:
     """Put a joint-space move from ``q0`` (where the transport found the arm) to the motion's
     start in front of the motion, timed within the limits and checked like the planned
     approach (inside the position limits, the pen clear of the board)."""
@@ -121,7 +172,7 @@ def _approach_from(pipe: BaxterPipeline, motion: Motion, q0: np.ndarray) -> None
 
 
 def _write_joints(run_dir, names: list[str], res: StreamResult) -> None:
-    """joints.csv: t, the seven positions, velocities, accelerations, the phase index."""
+    """joints.csv: t, the joint positions, velocities, accelerations, the phase index."""
     cols = {"t": res.t}
     for j, n in enumerate(names):
         cols[n] = res.q[:, j]

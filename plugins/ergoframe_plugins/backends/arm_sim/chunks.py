@@ -1,7 +1,7 @@
 """The arm's motion solved a piece at a time, for a drawing that is replanned while it is drawn.
 
 With camera feedback the controller hands over the plan one replan period at a time, so the
-whole motion cannot be solved before anything moves, as :func:`~..baxter.planning.plan_motion`
+whole motion cannot be solved before anything moves, as :func:`~..arm.planning.plan_motion`
 does. :class:`ChunkPlanner` solves each new piece of the plan the same way (the same IK,
 warm-started from where the arm is, the same jump and clearance checks, the same pen lifts
 and pen-up travel, the same time law) and ends every piece at rest where its last sample
@@ -15,12 +15,12 @@ import numpy as np
 
 from ergoframe.errors import PlanningError
 
-from ..baxter.board import Board
-from ..baxter.kinematics import IKFailure
-from ..baxter.pipeline import BaxterPipeline
-from ..baxter.planning import (Motion, _check_clearance, _check_jumps, _explain_ikfailure, _joint_move, _line,
+from ..arm.board import Board
+from ..arm.kinematics import IKFailure
+from ..arm.pipeline import ArmPipeline
+from ..arm.planning import (Motion, _check_clearance, _check_jumps, _explain_ikfailure, _joint_move, _line,
                                _motion_info, pen_runs, smooth_runs)
-from ..baxter.timing import Segment, parametrize
+from ..arm.timing import Segment, parametrize
 
 __all__ = ["ChunkPlanner"]
 
@@ -30,10 +30,10 @@ GRID = 7  # canvas points per side checked for reach before the first piece move
 class ChunkPlanner:
     """The motion of a drawing handed over in pieces (plan samples [done, upto) each time)."""
 
-    def __init__(self, pipe: BaxterPipeline, board: Board):
+    def __init__(self, pipe: ArmPipeline, board: Board):
         self.pipe, self.board = pipe, board
         self.arm, self.limits, self.p = pipe.arm, pipe.limits, pipe.p
-        self.start = np.asarray(self.p.start_posture, float)
+        self.start = np.asarray(pipe.start, float)
         self.done = 0  # plan samples carried out (or skipped before the first stroke)
         self.started = False  # the pen has come down onto the first stroke
         self.down = False  # at rest with the pen on the board (else pen_lift in front of it)
@@ -159,7 +159,7 @@ class ChunkPlanner:
         return [("approach", Q_app, h_app, None), ("pen_down", Q_down, h_down, t[a]), ("draw", Q, self.h, t[a])]
 
     def _smoothed(self, xy, down, a: int, b: int) -> np.ndarray:
-        """The plan's path with the chatter smoothed out (as BaxterPipeline.solve), from the
+        """The plan's path with the chatter smoothed out (as ArmPipeline.solve), from the
         sample the arm rests at (kept where it is) to ``b``; full-length, NaN elsewhere."""
         out = self.xy_done
         if b - a >= 1:
