@@ -223,11 +223,14 @@ def test_sigint_stops_a_long_plan_within_a_second(tmp_path):
     p = profile(tmp_path, dynamics__single_integrator={"pen_speed": 10.0}, draw__duration=300, draw__dt=0.001)
     # A short run first, so numba's first compile (a fresh machine has no cache) is not what
     # the signal lands in: this test measures how fast a *plan* stops.
-    code, _, err = cli("draw", "--robot", p, "--text", "N", "-K", "10", "--duration", "1", "--out",
+    code, _, err = cli("draw", "--robot", p, "--text", "N", "-K", "10", "--duration", "1", "--no-ink", "--out",
                        tmp_path / "warm", cwd=tmp_path, timeout=120)
     assert code == 0, err
     shutil.rmtree(tmp_path / "warm")
-    proc = started("draw", "--robot", p, "--text", "N", "-K", "10", "--out", tmp_path / "run", cwd=tmp_path)
+    # --no-ink: the point pen's kernel takes seconds on this plan; the ink model's plans the same
+    # 300 s in under one, so the signal would land after planning, not in it
+    proc = started("draw", "--robot", p, "--text", "N", "-K", "10", "--no-ink", "--out", tmp_path / "run",
+                   cwd=tmp_path)
     try:
         time.sleep(3.0)  # imported, profile loaded: planning
         assert proc.poll() is None, proc.communicate()

@@ -171,8 +171,10 @@ def ros_profile(tmp: Path, **transport) -> Path:
 
 
 def draw(profile: Path, out: Path, env: dict, duration: float = 1.0) -> subprocess.Popen:
+    # --no-ink: one continuous stroke of the point pen, so a one-second plan streams a known
+    # number of commands (the ink model may find nothing worth Baxter's 1.2 s lift in a second)
     return subprocess.Popen([sys.executable, "-m", "ergoframe.cli", "draw", "--robot", str(profile), "--duration",
-                             str(duration), "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE,
+                             str(duration), "--no-ink", "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=out.parent)
 
 
