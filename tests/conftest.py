@@ -1,8 +1,15 @@
 import os
+import signal
 import sys
 from pathlib import Path
 
 import pytest
+
+# A shell without job control starts background jobs with SIGINT ignored, and the ignoring is
+# inherited by every process they start; ergoframe then rightly keeps ignoring it. The SIGINT
+# tests are about a terminal's Ctrl-C, so the test session has the terminal's disposition.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
