@@ -310,6 +310,7 @@ class Solve:
     pos_err: float
     axis_err: float
     iterations: int
+    kin: tuple | None = None  # (Jacobian, tip position, tip rotation) at q
 
     @property
     def ok(self) -> bool:
@@ -361,28 +362,38 @@ class ArmModel:
 
     # -- inverse kinematics ----------------------------------------------------------------
     def solve(self, target: np.ndarray, axis: np.ndarray, q0: np.ndarray, max_iter: int = MAX_ITER_WARM,
-              null_gain: float = NULL_GAIN, settle: int = 0) -> Solve:
+              null_gain: float = NULL_GAIN, settle: int = 0, basis: np.ndarray | None = None,
+              at: tuple | None = None) -> Solve:
         """Pen tip at ``target`` with the pen axis along unit ``axis``; roll free.
 
         ``settle`` extra steps after convergence let the null-space pull finish, so a path
-        that starts here does not begin with a fast self-motion.
+        that starts here does not begin with a fast self-motion. ``basis`` is
+        ``_plane_basis(axis)`` if the caller has it; ``at`` is a previous :class:`Solve`'s
+        ``kin`` when ``q0`` is its ``q`` (the Jacobian and tip pose there, not recomputed).
         """
         pin, model, data, tip, rf = self.pin, self.model, self.data, self.tip, self._rf
-        q = np.minimum(np.maximum(np.asarray(q0, float), self.lower), self.upper)
+        if at is None:
+            q = np.minimum(np.maximum(np.asarray(q0, float), self.lower), self.upper)
+        else:
+            q = q0.copy()  # a previous solve's posture: inside the limits already
         target = np.asarray(target, float)
         axis = np.asarray(axis, float)
-        B = _plane_basis(axis)
+        B = _plane_basis(axis) if basis is None else basis
         err = np.empty(2)
         it = 0
         for it in range(max_iter + 1):
-            Jf = pin.computeFrameJacobian(model, data, q, tip, rf)
-            M = data.oMf[tip]
+            if at is None:
+                Jf = pin.computeFrameJacobian(model, data, q, tip, rf)
+                M = data.oMf[tip]
+                at = (Jf, M.translation.copy(), M.rotation.copy())
             # The step is skipped on the last pass: that pass only measures the error.
-            if _dls_step(Jf, M.translation, M.rotation, target, axis, B, q, self.mid, self._wn,
+            if _dls_step(at[0], at[1], at[2], target, axis, B, q, self.mid, self._wn,
                          self.lower, self.upper, DAMPING, null_gain, POS_TOL, AXIS_TOL,
                          it < max_iter, it < settle, err):
                 break
-        return Solve(q, float(err[0]), float(err[1]), it)
+            if it < max_iter:
+                at = None  # q has moved
+        return Solve(q, float(err[0]), float(err[1]), it, at)
 
     def solve_path(self, targets: np.ndarray, axis: np.ndarray, q0: np.ndarray,
                    seeds: list[np.ndarray] | None = None, continue_from: bool = False) -> np.ndarray:
@@ -397,11 +408,14 @@ class ArmModel:
         """
         Q = np.empty((len(targets), self.n))
         q = np.asarray(q0, float)
+        axis = np.asarray(axis, float)
+        B = _plane_basis(axis)
+        kin = None  # the last solve's Jacobian and pose at q: the next warm start's first pass
         for i, p in enumerate(targets):
             if i == 0 and not continue_from:
-                s = self.solve(p, axis, q, MAX_ITER_COLD, settle=SETTLE)
+                s = self.solve(p, axis, q, MAX_ITER_COLD, settle=SETTLE, basis=B)
             else:
-                s = self.solve(p, axis, q)
+                s = self.solve(p, axis, q, basis=B, at=kin)
             if not s.ok:  # keep going from where the warm start got to, then try cold seeds
                 # Without the null-space pull: far from mid-range its damped projection leaks
                 # into the task and can hold the residual just above POS_TOL; a cold seed
@@ -416,6 +430,7 @@ class ArmModel:
             if not s.ok:
                 raise self._failure(i, s)
             Q[i] = q = s.q
+            kin = s.kin
         return Q
 
     def _failure(self, i: int, s: Solve) -> IKFailure:
