@@ -6,6 +6,7 @@ broken with that reason) instead of an ImportError from deep inside the planning
 from __future__ import annotations
 
 import importlib
+from functools import lru_cache
 from types import ModuleType
 
 from ergoframe.errors import ErgoframeError
@@ -13,6 +14,7 @@ from ergoframe.errors import ErgoframeError
 __all__ = ["require"]
 
 
+@lru_cache(maxsize=None)  # a found module stays found; the timing asks once per segment
 def require(module: str, name: str, pip: str, error: type[ErgoframeError], *,
             needed_by: str = "the arm backend", submodules: tuple[str, ...] = ()) -> ModuleType:
     """``import module`` (and ``module.<sub>`` for each of ``submodules``); if that fails,

@@ -10,6 +10,7 @@ rate; sampled at that rate it is the reference Ruckig follows.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -104,16 +105,10 @@ class TimeLaw:
         self._solve()
 
     def _solve(self) -> None:
-        tp, lim = self.tp, self.limits
-        cap = self.cap
-
-        class _Cap(tp.constraint.JointVelocityConstraint):
-            def compute_constraint_params(self, path, gridpoints):
-                out = list(super().compute_constraint_params(path, gridpoints))
-                out[-1][:, 1] = np.minimum(out[-1][:, 1], cap)
-                return tuple(out)
-
-        cons = [_Cap(V_SHARE * lim.velocity), tp.constraint.JointAccelerationConstraint(A_SHARE * lim.acceleration)]
+        tp = self.tp
+        cons = _constraints(np.asarray(self.limits.velocity, float).tobytes(),
+                            np.asarray(self.limits.acceleration, float).tobytes())
+        cons[0].cap = self.cap
         algo = tp.algorithm.TOPPRA(cons, self.path, gridpoints=self.s_grid, parametrizer="ParametrizeConstAccel")
         _, sd, _ = algo.compute_parameterization(0.0, 0.0)
         if sd is None or not np.all(np.isfinite(sd)):
@@ -187,6 +182,25 @@ class TimeLaw:
             f = float(np.clip(0.97 / np.sqrt(worst), 0.5, 0.95))
             self.cap[i0:i1] = np.minimum(self.cap[i0:i1], (f * self.sd[i0:i1]) ** 2)
         self._solve()
+
+
+@lru_cache(maxsize=16)
+def _constraints(velocity: bytes, acceleration: bytes) -> list:
+    """TOPP-RA's velocity (with a per-gridpoint cap on ṡ², set before each solve) and
+    acceleration constraints for one set of limits. Made once: toppra formats its limits into
+    log messages whenever a constraint is built, which cost more than a short segment's solve."""
+    tp = require("toppra", "toppra", "toppra", PlanningError, submodules=("algorithm", "constraint"))
+
+    class _Cap(tp.constraint.JointVelocityConstraint):
+        cap: np.ndarray
+
+        def compute_constraint_params(self, path, gridpoints):
+            out = list(super().compute_constraint_params(path, gridpoints))
+            out[-1][:, 1] = np.minimum(out[-1][:, 1], self.cap)
+            return tuple(out)
+
+    v, a = np.frombuffer(velocity), np.frombuffer(acceleration)
+    return [_Cap(V_SHARE * v), tp.constraint.JointAccelerationConstraint(A_SHARE * a)]
 
 
 def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,

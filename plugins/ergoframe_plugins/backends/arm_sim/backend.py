@@ -57,6 +57,7 @@ class ArmSimBackend(Backend):
         p = self.params
         return WorldConfig(chain=p.chain(), pen_offset=p.pen_mount.offset, pen_axis=p.pen_mount.axis, pen_radius=max(0.5 * pen_width, 0.001),
                            physics_dt=1.0 / (p.control_rate * p.physics_substeps),
+                           solver_iterations=p.solver_iterations,
                            position_gain=p.position_gain, velocity_gain=p.velocity_gain,
                            tip_stiffness=p.tip_stiffness, tip_damping=p.tip_damping, press_depth=p.press_depth,
                            board_margin=p.board_margin, board_thickness=p.board_thickness,

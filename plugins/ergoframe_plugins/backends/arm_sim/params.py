@@ -38,6 +38,9 @@ class ArmSimParams(ArmParams):
                            "without the window (to watch it live, or to stop it mid-stream)")
     physics_substeps: int = Field(3, ge=1, le=50, description="physics steps per control tick; "
                                   "physics rate = control_rate × substeps, at least 240 Hz")
+    solver_iterations: int = Field(10, ge=1, le=500,
+                                   description="PyBullet's constraint-solver iterations per physics step (its "
+                                   "default 50 gives the same tracking, contact and ink here at ~1.3× the cost)")
     position_gain: float = Field(1.0, gt=0.0, le=1.0, description="PyBullet positionGain (1 tracks to ~0.1 mm)")
     velocity_gain: float = Field(1.0, ge=0.0, le=1.0, description="PyBullet velocityGain")
     gravity: bool = Field(True, description="simulate gravity (the servos hold the arm against it)")

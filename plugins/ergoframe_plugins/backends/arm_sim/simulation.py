@@ -71,22 +71,24 @@ class Simulation:
         (ox, oy, oz), (rx, ry, rz) = self.canvas_origin, self.canvas_x
         (ux, uy, uz), (nx, ny, nz) = self.canvas_y, self.canvas_normal
         Lx, Ly = self.size
-        reach, m = self.p.ink_reach, self.p.board_margin
+        reach, m, depth = self.p.ink_reach, self.p.board_margin, self.p.press_depth
+        # Plain floats and bound methods here: this runs at the physics rate, where numpy's and
+        # attribute lookups' overhead shows.
+        command, step, tip_and_axis, contacts, add = w.command, w.step, w.tip_and_axis, w.contacts, self.ink.add
         for i in range(n):
-            w.command(targets[i], rates[i])
-            w.step()
-            # Plain floats here: this runs at the physics rate, where numpy's overhead shows.
-            at = w.tip_and_axis()
+            command(targets[i], rates[i])
+            step()
+            at = tip_and_axis()
             tx, ty, tz = at[0]
             dx, dy, dz = tx - ox, ty - oy, tz - oz
             x, y = dx * rx + dy * ry + dz * rz, dx * ux + dy * uy + dz * uz
             # Height above the simulated surface (press_depth in front of the planned plane).
-            above = dx * nx + dy * ny + dz * nz - self.p.press_depth
+            above = dx * nx + dy * ny + dz * nz - depth
             # On the board body (the drawing area plus its margin); the grid keeps what falls
             # inside the drawing area.
             on = above <= reach and -m <= x <= Lx + m and -m <= y <= Ly + m
-            self.ink.add((x, y), on)
-            force, others = w.contacts(at)
+            add((x, y), on)
+            force, others = contacts(at)
             if others:
                 self.other_links.update(others)
             self.step_phase.append(phase)

@@ -72,6 +72,7 @@ class WorldConfig:
     pen_axis: tuple[float, float, float]
     pen_radius: float
     physics_dt: float
+    solver_iterations: int
     position_gain: float
     velocity_gain: float
     tip_stiffness: float
@@ -126,6 +127,7 @@ class SimWorld:
     def _build(self) -> None:
         p, cfg, c = self.p, self.cfg, self.client
         p.setTimeStep(cfg.physics_dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=c)
         p.setGravity(0.0, 0.0, -9.81 if cfg.gravity else 0.0, physicsClientId=c)
         self._load_robot()
         self._tune_joints_and_tip()
@@ -152,6 +154,7 @@ class SimWorld:
         T = pen_tip_placement(cfg.chain, cfg.pen_offset, cfg.pen_axis)
         self._tip_offset = tuple(float(v) for v in T[:3, 3])
         self._tip_axis = tuple(float(v) for v in T[:3, 2])
+        self._pen_reach = pen_length(cfg.pen_offset, cfg.pen_axis)
         # A URDF without an effort limit (0) would give a motor that cannot move: 100 N·m then.
         self.max_force = [p.getJointInfo(self.robot, j, physicsClientId=c)[10] or 100.0 for j in self.arm]
         n = len(self.arm)
@@ -190,11 +193,13 @@ class SimWorld:
         self.command(q, np.zeros(len(self.arm)))
 
     def command(self, q, qd) -> None:
-        """Position-control set-point (q, q̇) for the arm's moving joints (sequences of floats)."""
+        """Position-control set-point (q, q̇) for the arm's moving joints (sequences of floats;
+        lists are passed as they are: this runs every physics step)."""
         self.p.setJointMotorControlArray(
-            self.robot, self.arm, self.p.POSITION_CONTROL, targetPositions=[float(v) for v in q],
-            targetVelocities=[float(v) for v in qd], positionGains=self._kp, velocityGains=self._kd,
-            forces=self.max_force, physicsClientId=self.client)
+            self.robot, self.arm, self.p.POSITION_CONTROL,
+            targetPositions=q if type(q) is list else [float(v) for v in q],
+            targetVelocities=qd if type(qd) is list else [float(v) for v in qd],
+            positionGains=self._kp, velocityGains=self._kd, forces=self.max_force, physicsClientId=self.client)
 
     def step(self) -> None:
         self.p.stepSimulation(physicsClientId=self.client)
@@ -236,7 +241,7 @@ class SimWorld:
             return 0.0, []
         force, others = 0.0, set()
         (tx, ty, tz), (ax, ay, az) = at if at is not None else self.tip_and_axis()
-        reach, radius = pen_length(self.cfg.pen_offset, self.cfg.pen_axis), PEN_BODY_RADIUS + PEN_CONTACT_TOLERANCE
+        reach, radius = self._pen_reach, PEN_BODY_RADIUS + PEN_CONTACT_TOLERANCE
         for pt in pts:
             if pt[3] == self.pen_link:
                 vx, vy, vz = pt[5][0] - tx, pt[5][1] - ty, pt[5][2] - tz
