@@ -191,6 +191,11 @@ def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols
     cv2.imwrite(str(path), grid)
 
 
+# What main drew with before the ink model, where a profile's default has changed since: "before"
+# stays that drawing, bit for bit.
+OLD_DURATION = {"plotter": 120.0}
+
+
 def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | None = None) -> None:
     rows = []
     for robot in robots:
@@ -203,8 +208,8 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
             tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit)
             row: dict = {"robot": robot, "image": name}
             for when, ink in (("before", False), ("after", True)):
-                s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=None, controller=None,
-                                     dynamics=None, seed=None, fit=None, ink=ink,
+                s = Settings.resolve(profile.draw, duration=None if ink else OLD_DURATION.get(robot), dt=None,
+                                     coefficients=None, controller=None, dynamics=None, seed=None, fit=None, ink=ink,
                                      feedback=None if ink else "none")
                 t0 = time.perf_counter()
                 res = _draw(profile, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,

@@ -34,7 +34,10 @@ pen: {width: 0.0004, speed: 0.45, lift_seconds: 0.3, machine_speed: 0.0667}  # 0
 draw:
   controller: cfec
   dynamics: single_integrator
-  duration: 120
+  # 240 s of planned path, ~108 m of line: on the 13-image gallery a dark photo needs that much ink
+  # on A4 with a 0.4 mm pen (120 s: structure mean 0.56, lowest 0.29; 240 s: 0.68, 0.47;
+  # docs/photos.md). The plot then takes ~35 minutes.
+  duration: 240
   dt: 0.002
   coefficients: 50
   sample: portrait
