@@ -193,7 +193,7 @@ def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols
 
 # What main drew with before the ink model, where a profile's default has changed since: "before"
 # stays that drawing, bit for bit.
-OLD_DURATION = {"plotter": 120.0}
+OLD_DEFAULTS = {"plotter": {"duration": 120.0, "coefficients": 50}}
 
 
 def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | None = None) -> None:
@@ -208,8 +208,10 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
             tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit)
             row: dict = {"robot": robot, "image": name}
             for when, ink in (("before", False), ("after", True)):
-                s = Settings.resolve(profile.draw, duration=None if ink else OLD_DURATION.get(robot), dt=None,
-                                     coefficients=None, controller=None, dynamics=None, seed=None, fit=None, ink=ink,
+                old = {} if ink else OLD_DEFAULTS.get(robot, {})
+                s = Settings.resolve(profile.draw, duration=old.get("duration"), dt=None,
+                                     coefficients=old.get("coefficients"), controller=None, dynamics=None, seed=None,
+                                     fit=None, ink=ink,
                                      feedback=None if ink else "none")
                 t0 = time.perf_counter()
                 res = _draw(profile, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,

@@ -34,12 +34,13 @@ pen: {width: 0.0004, speed: 0.45, lift_seconds: 0.3, machine_speed: 0.0667}  # 0
 draw:
   controller: cfec
   dynamics: single_integrator
-  # 240 s of planned path, ~108 m of line: on the 13-image gallery a dark photo needs that much ink
-  # on A4 with a 0.4 mm pen (120 s: structure mean 0.56, lowest 0.29; 240 s: 0.68, 0.47;
-  # docs/photos.md). The plot then takes ~35 minutes.
+  # 240 s of planned path (~108 m of line) at K = 80: on the 13-image gallery a dark photo needs
+  # that much ink on A4 with a 0.4 mm pen, and the finer coefficients bring out faces (structure
+  # mean / lowest: 120 s, K 50: 0.56 / 0.29; 240 s, K 50: 0.68 / 0.47; 240 s, K 80: 0.70 / 0.51;
+  # docs/photos.md). The plot takes ~35 minutes; planning ~2 s.
   duration: 240
   dt: 0.002
-  coefficients: 50
+  coefficients: 80
   sample: portrait
   contrast: auto
   seed: 0

@@ -6,7 +6,7 @@ broken with that reason) instead of an ImportError from deep inside the planning
 from __future__ import annotations
 
 import importlib
-from functools import lru_cache
+import sys
 from types import ModuleType
 
 from ergoframe.errors import ErgoframeError
@@ -14,11 +14,13 @@ from ergoframe.errors import ErgoframeError
 __all__ = ["require"]
 
 
-@lru_cache(maxsize=None)  # a found module stays found; the timing asks once per segment
 def require(module: str, name: str, pip: str, error: type[ErgoframeError], *,
             needed_by: str = "the arm backend", submodules: tuple[str, ...] = ()) -> ModuleType:
     """``import module`` (and ``module.<sub>`` for each of ``submodules``); if that fails,
     ``error("<needed_by> needs <name> (pip install <pip>): <reason>")``."""
+    mod = sys.modules.get(module)  # imported already: the timing asks once per segment
+    if mod is not None and all(sys.modules.get(f"{module}.{sub}") is not None for sub in submodules):
+        return mod
     try:
         mod = importlib.import_module(module)
         for sub in submodules:
