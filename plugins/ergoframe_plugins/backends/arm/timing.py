@@ -9,6 +9,7 @@ rate; sampled at that rate it is the reference Ruckig follows.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -106,9 +107,11 @@ class TimeLaw:
 
     def _solve(self) -> None:
         tp = self.tp
-        cons = _constraints(np.asarray(self.limits.velocity, float).tobytes(),
-                            np.asarray(self.limits.acceleration, float).tobytes())
-        cons[0].cap = self.cap
+        velocity, acceleration = _constraints(np.asarray(self.limits.velocity, float).tobytes(),
+                                              np.asarray(self.limits.acceleration, float).tobytes())
+        velocity = copy.copy(velocity)  # this law's own cap; the shared one stays untouched (threads)
+        velocity.cap = self.cap
+        cons = [velocity, acceleration]
         algo = tp.algorithm.TOPPRA(cons, self.path, gridpoints=self.s_grid, parametrizer="ParametrizeConstAccel")
         _, sd, _ = algo.compute_parameterization(0.0, 0.0)
         if sd is None or not np.all(np.isfinite(sd)):
@@ -185,10 +188,11 @@ class TimeLaw:
 
 
 @lru_cache(maxsize=16)
-def _constraints(velocity: bytes, acceleration: bytes) -> list:
+def _constraints(velocity: bytes, acceleration: bytes) -> tuple:
     """TOPP-RA's velocity (with a per-gridpoint cap on ṡ², set before each solve) and
-    acceleration constraints for one set of limits. Made once: toppra formats its limits into
-    log messages whenever a constraint is built, which cost more than a short segment's solve."""
+    acceleration constraints for one set of limits. Made once (each law copies the velocity one
+    to set its cap): toppra formats its limits into log messages whenever a constraint is built,
+    which cost more than a short segment's solve."""
     tp = require("toppra", "toppra", "toppra", PlanningError, submodules=("algorithm", "constraint"))
 
     class _Cap(tp.constraint.JointVelocityConstraint):
@@ -200,7 +204,7 @@ def _constraints(velocity: bytes, acceleration: bytes) -> list:
             return tuple(out)
 
     v, a = np.frombuffer(velocity), np.frombuffer(acceleration)
-    return [_Cap(V_SHARE * v), tp.constraint.JointAccelerationConstraint(A_SHARE * a)]
+    return _Cap(V_SHARE * v), tp.constraint.JointAccelerationConstraint(A_SHARE * a)
 
 
 def parametrize(Q: np.ndarray, h: float, limits: Limits, dt: float, phase: str,
