@@ -14,7 +14,7 @@ from pydantic import ValidationError
 
 from . import registry
 from .basis import Basis
-from .errors import ErgoframeError, InputError, UsageError, param
+from .errors import ErgoframeError, IncompatibleError, InputError, UsageError, param
 from .interfaces import Job, Plan, Problem
 from .profile import build, load_profile
 from .run import Run, RunDir, Settings, _user_error, write_contract
@@ -59,6 +59,13 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
                                                           **summary.dynamics_params)
     except ErgoframeError as exc:
         raise InputError(f"{run.path / 'summary.json'}: the run's dynamics cannot be rebuilt: {exc}") from None
+    pens = summary.plan_info.get("pens") or []
+    if len(pens) > 1 and not getattr(registry.load("backend", profile.backend.name), "pen_changes", False):
+        from .pens import pen_changing_backends
+
+        raise IncompatibleError(f"{run.path}: drawn with {len(pens)} pens ({', '.join(p['name'] for p in pens)}), "
+                                f"but backend '{profile.backend.name}' ({profile.name}) cannot change pens in a "
+                                f"drawing. Backends that can: {', '.join(pen_changing_backends()) or '(none installed)'}")
     backend = build("backend", profile.backend.name, profile)
 
     # The run's settings, over the span of its executed path (a backend may retime the plan).

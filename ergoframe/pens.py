@@ -43,7 +43,7 @@ from .run import RunDir, Settings, write_contract
 from .target import TARGET_WIDTH_PX, Target, fit_box, load_image, parse_fit
 
 __all__ = ["Pen", "PALETTES", "SEPARATIONS", "resolve_pens", "fit_colour", "separate", "stacked_fraction",
-           "draw_pens", "pen_ranges", "colour_preview", "drawn_overlap"]
+           "draw_pens", "pen_ranges", "colour_preview", "drawn_overlap", "pen_changing_backends"]
 
 # Named palettes, in drawing order.
 PALETTES: dict[str, list[tuple[str, str]]] = {
@@ -266,19 +266,23 @@ def _source_rgb(profile: Profile, image, text, sample) -> tuple[np.ndarray, str]
     return np.repeat(grey[..., None], 3, axis=2), source
 
 
-def _backend_changes_pens(name: str) -> None:
-    cls = registry.load("backend", name)
-    if getattr(cls, "pen_changes", False):
-        return
+def pen_changing_backends() -> list[str]:
+    """The installed backends that draw plans of several pens (their class sets ``pen_changes``)."""
     able = []
     for other, spec in registry.specs("backend").items():
         try:
             if getattr(spec.load(), "pen_changes", False):
                 able.append(other)
-        except Exception:
+        except Exception:  # a broken plugin is listed as broken elsewhere
             continue
+    return able
+
+
+def _backend_changes_pens(name: str) -> None:
+    if getattr(registry.load("backend", name), "pen_changes", False):
+        return
     raise IncompatibleError(f"backend '{name}' cannot change pens in a drawing, so {param('pens')} cannot be "
-                            f"drawn on it. Backends that can: {', '.join(able) or '(none installed)'}")
+                            f"drawn on it. Backends that can: {', '.join(pen_changing_backends()) or '(none installed)'}")
 
 
 def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", image=None, text=None,

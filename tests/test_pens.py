@@ -218,6 +218,15 @@ def test_exporting_a_pen_run_to_marlin_keeps_its_layers_and_pauses(cmyk_run, tmp
     check_run(out)
 
 
+def test_exporting_a_pen_run_to_an_arm_is_one_line_naming_the_pens(cmyk_run, tmp_path, run_cli):
+    drawn = json.loads((cmyk_run / "summary.json").read_text())["pens"]["drawn"]
+    code, _, err = run_cli("export", str(cmyk_run), "--robot", "baxter", "--out", str(tmp_path / "b"))
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"drawn with {len(drawn)} pens ({', '.join(drawn)})" in err and "backend 'arm'" in err
+    assert "Backends that can: " in err and "gcode" in err
+    assert not (tmp_path / "b").exists()
+
+
 def test_drawn_overlap_is_lower_with_gcr_than_naive(colour_png, tmp_path):
     got = {}
     for method in ("gcr", "naive"):
