@@ -9,9 +9,9 @@
 # portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes of planned drawing (~100 m of
 # line). A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm) draws smooth
 # strokes the arm can follow and brings out the eyes and nose better than a velocity-
-# controlled pen; the arm's limits still slow it to ~1.9× the plan (time_scale in
-# summary.json), so the simulated drawing lasts ~18 minutes: ~20 s of simulation, ~35 s for
-# the whole command on two cores.
+# controlled pen. The arm's limits slow it ~1.7×, and the ink model's ~400 pen lifts add the
+# rest: time_scale ≈ 3 in summary.json, ~30 minutes of simulated drawing, ~60 s for the whole
+# command on two cores (docs/arms.md, Speed).
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
