@@ -16,6 +16,7 @@ from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, IncompatibleError, InputError, UsageError, param
 from .interfaces import Job, Plan, Problem
+from .pens import changes_pens, pen_changing_backends
 from .profile import build, load_profile
 from .run import Run, RunDir, Settings, _user_error, write_contract
 from .target import Target, load_image, load_sample, render_text
@@ -60,12 +61,10 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
     except ErgoframeError as exc:
         raise InputError(f"{run.path / 'summary.json'}: the run's dynamics cannot be rebuilt: {exc}") from None
     pens = summary.plan_info.get("pens") or []
-    if len(pens) > 1 and not getattr(registry.load("backend", profile.backend.name), "pen_changes", False):
-        from .pens import pen_changing_backends
-
+    if len(pens) > 1 and not changes_pens(profile.backend.name):
         raise IncompatibleError(f"{run.path}: drawn with {len(pens)} pens ({', '.join(p['name'] for p in pens)}), "
                                 f"but backend '{profile.backend.name}' ({profile.name}) cannot change pens in a "
-                                f"drawing. Backends that can: {', '.join(pen_changing_backends()) or '(none installed)'}")
+                                f"drawing. Backends that can: {pen_changing_backends()}")
     backend = build("backend", profile.backend.name, profile)
 
     # The run's settings, over the span of its executed path (a backend may retime the plan).

@@ -43,7 +43,7 @@ from .run import RunDir, Settings, write_contract
 from .target import TARGET_WIDTH_PX, Target, fit_box, load_image, parse_fit
 
 __all__ = ["Pen", "PALETTES", "SEPARATIONS", "resolve_pens", "fit_colour", "separate", "stacked_fraction",
-           "draw_pens", "pen_ranges", "colour_preview", "drawn_overlap", "pen_changing_backends"]
+           "draw_pens", "pen_ranges", "colour_preview", "drawn_overlap", "changes_pens", "pen_changing_backends"]
 
 # Named palettes, in drawing order.
 PALETTES: dict[str, list[tuple[str, str]]] = {
@@ -266,8 +266,13 @@ def _source_rgb(profile: Profile, image, text, sample) -> tuple[np.ndarray, str]
     return np.repeat(grey[..., None], 3, axis=2), source
 
 
-def pen_changing_backends() -> list[str]:
-    """The installed backends that draw plans of several pens (their class sets ``pen_changes``)."""
+def changes_pens(backend: str) -> bool:
+    """Whether ``backend`` draws plans of several pens (its class sets ``pen_changes``)."""
+    return bool(getattr(registry.load("backend", backend), "pen_changes", False))
+
+
+def pen_changing_backends() -> str:
+    """The installed backends that can change pens, as errors name them."""
     able = []
     for other, spec in registry.specs("backend").items():
         try:
@@ -275,14 +280,13 @@ def pen_changing_backends() -> list[str]:
                 able.append(other)
         except Exception:  # a broken plugin is listed as broken elsewhere
             continue
-    return able
+    return ", ".join(able) or "(none installed)"
 
 
 def _backend_changes_pens(name: str) -> None:
-    if getattr(registry.load("backend", name), "pen_changes", False):
-        return
-    raise IncompatibleError(f"backend '{name}' cannot change pens in a drawing, so {param('pens')} cannot be "
-                            f"drawn on it. Backends that can: {', '.join(pen_changing_backends()) or '(none installed)'}")
+    if not changes_pens(name):
+        raise IncompatibleError(f"backend '{name}' cannot change pens in a drawing, so {param('pens')} cannot be "
+                                f"drawn on it. Backends that can: {pen_changing_backends()}")
 
 
 def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", image=None, text=None,
