@@ -62,7 +62,7 @@ from ergoframe import gallery
 from ergoframe.draw import _draw
 from ergoframe.profile import load_profile
 from ergoframe.run import Settings, read_csv
-from ergoframe.score import Drawing, score
+from ergoframe.score import Drawing, score, score_file
 from ergoframe.target import Target, load_image
 
 MAPPINGS = ("none", "trc", "gamma2", "gamma0.7", "stretch", "clahe")
@@ -177,7 +177,8 @@ def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols
     for name in images:
         row = []
         for part in ("before/target.png", "before/drawing.png", "after/drawing.png"):
-            im = cv2.imread(str(root / name / part), cv2.IMREAD_GRAYSCALE)
+            ink = root / name / part.replace("drawing.png", "ink.png")  # a simulated arm: its ink
+            im = cv2.imread(str(ink if ink.is_file() else root / name / part), cv2.IMREAD_GRAYSCALE)
             row += [cv2.resize(im, (round(im.shape[1] * h / im.shape[0]), h), interpolation=cv2.INTER_AREA),
                     np.full((h, 4), 255, np.uint8)]
         tile = np.hstack(row)
@@ -193,7 +194,8 @@ def gallery_figure(root: Path, images: list[str], path: Path, h: int = 200, cols
 
 # What main drew with before the ink model, where a profile's default has changed since: "before"
 # stays that drawing, bit for bit.
-OLD_DEFAULTS = {"plotter": {"duration": 120.0, "coefficients": 50}}
+OLD_DEFAULTS = {"plotter": {"duration": 120.0, "coefficients": 50},
+                "baxter_sim": {"duration": 600.0, "coefficients": 50, "pen_width": 0.00035}}
 
 
 def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | None = None) -> None:
@@ -209,15 +211,20 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
             row: dict = {"robot": robot, "image": name}
             for when, ink in (("before", False), ("after", True)):
                 old = {} if ink else OLD_DEFAULTS.get(robot, {})
+                prof = profile if "pen_width" not in old else \
+                    profile.model_copy(update={"pen": profile.pen.model_copy(update={"width": old["pen_width"]})})
                 s = Settings.resolve(profile.draw, duration=old.get("duration"), dt=None,
                                      coefficients=old.get("coefficients"), controller=None, dynamics=None, seed=None,
                                      fit=None, ink=ink,
                                      feedback=None if ink else "none")
                 t0 = time.perf_counter()
-                res = _draw(profile, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,
+                res = _draw(prof, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,
                             feedback_asked=False)
                 wall = time.perf_counter() - t0
                 card = res.summary["scorecard"]
+                if (res.out / "ink.png").is_file():  # a simulated arm: what its pen left on the board
+                    ink_card = score_file(res.out / "ink.png", path, robot=robot).card
+                    card = {**card, **{k: ink_card[k] for k in ("structure_256", "ssim_64", "tone_correlation_64")}}
                 row[when] = {k: card[k] for k in ("structure_256", "ssim_64", "pen_lifts", "ink_coverage",
                                                   "robot_seconds", "pen_down_length_m")}
                 row[when]["plan_seconds"] = res.summary["plan_seconds"]

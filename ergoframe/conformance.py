@@ -15,6 +15,8 @@ saturation check only for controllers that claim ``saturates``).
 """
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -298,9 +300,9 @@ def _robot_checks(robot: str) -> Iterator[Check]:
             from .profile import load_profile
 
             prof = load_profile(robot)
-            d = tempfile.mkdtemp(prefix="ergoframe-check-")
+            d = _scratch_dir()
             dur = min(prof.draw.duration, 5.0)
-            state["res"] = draw(robot, text="N", duration=dur, coefficients=10, out=Path(d) / "run")
+            state["res"] = draw(robot, text="N", duration=dur, coefficients=10, out=d / "run")
         return state["res"]
 
     def contract():
@@ -347,7 +349,7 @@ def _robot_checks(robot: str) -> Iterator[Check]:
         def refuses_unreachable():
             from .draw import draw
 
-            d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+            d = _scratch_dir()
             try:
                 draw(robot, text="N", duration=2.0, coefficients=6, out=d / "run",
                      backend_params=overrides("unreachable", backend.params))
@@ -363,6 +365,19 @@ def _robot_checks(robot: str) -> Iterator[Check]:
             _stop_mid_stream(robot, overrides("paced", backend.params))
 
         yield Check("robot", robot, "stops_safely_on_sigterm", stops_on_sigterm)
+
+
+_SCRATCH: list[Path] = []
+
+
+def _scratch_dir() -> Path:
+    """A fresh directory for one check's runs, inside one per process that is removed at exit
+    (a check's run is read by the checks after it, so it cannot be removed when it returns)."""
+    if not _SCRATCH:
+        root = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+        atexit.register(shutil.rmtree, root, ignore_errors=True)
+        _SCRATCH.append(root)
+    return Path(tempfile.mkdtemp(dir=_SCRATCH[0]))
 
 
 _STOP_CHILD = """
@@ -391,7 +406,7 @@ def _stop_mid_stream(robot: str, params: dict, delays=(2.5, 6.0, 12.0), timeout:
 
     err = ""
     for delay in delays:
-        d = Path(tempfile.mkdtemp(prefix="ergoframe-check-"))
+        d = _scratch_dir()
         p = subprocess.Popen([sys.executable, "-c", _STOP_CHILD, robot, str(d / "run"), json.dumps(params)],
                              cwd=d, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:

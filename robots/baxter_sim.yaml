@@ -1,17 +1,17 @@
 # Baxter's right arm drawing the portrait on a vertical board in a PyBullet simulation
-# (docs/design.md §5): the baxter backend's IK, timing and Ruckig stream, executed by
+# (docs/design.md §5): the arm backend's IK, timing and Ruckig stream, executed by
 # position-controlled joints at 300 Hz physics; ink is left where the simulated tip touches
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
-# usual run files. Every parameter is described in BaxterSimParams (baxter_sim/backend.py).
+# usual run files. Every parameter is described in ArmSimParams (arm_sim/params.py).
 #
-# The drawing: docs/design.md §2 measured a recognisable face at ~360 canvas widths of line with a
-# pen 1/512 of the width; this draws ~400 widths with a pen ~1/700 of the width: a 25 × 30 cm
-# portrait-shaped sheet, a 0.35 mm fineliner and 10 minutes of planned drawing (~100 m of
-# line). A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm) draws smooth
-# strokes the arm can follow and brings out the eyes and nose better than a velocity-
-# controlled pen. The arm's limits slow it ~1.7×, and the ink model's ~400 pen lifts add the
-# rest: time_scale ≈ 3 in summary.json, ~30 minutes of simulated drawing, ~60 s for the whole
-# command on two cores (docs/arms.md, Speed).
+# The drawing is the same size as the other arm profiles' (docs/arms.md, Speed): 300 s of
+# planned drawing on a 25 × 30 cm portrait-shaped sheet with a 0.5 mm fineliner (~60 m of
+# line), K = 80 so the eyes, nose and mouth get coefficients of their own. A pen with inertia
+# (double integrator, turn radius v²/a ≈ 13 mm) draws smooth strokes the arm can follow. The
+# arm's limits and the ink model's ~250 pen lifts (1 cm at 10 cm/s, as on the other arms: the
+# simulated board is exactly where the plan puts it) make it ~750 s of simulated drawing,
+# ~30 s for the whole command on two cores. --duration 600 draws the denser face of before
+# (~1,500 s simulated, ~50 s).
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
@@ -28,8 +28,8 @@ backend:
       center: [0.82, -0.70, 0.25]
       normal: [-1.0, 0.0, 0.0]  # out of the board, toward the robot
       up: [0.0, 0.0, 1.0]
-    pen_lift: 0.03
-    approach_speed: 0.05
+    pen_lift: 0.01              # m (robots/baxter.yaml, a board measured by hand, lifts 3 cm)
+    approach_speed: 0.1         # m/s, straight onto the board and off it
     max_acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0]      # rad/s²
     max_jerk: [150.0, 150.0, 150.0, 150.0, 300.0, 300.0, 300.0]  # rad/s³
     control_rate: 100           # Hz
@@ -54,14 +54,14 @@ backend:
     # the camera (beside the right arm) is also what --feedback camera replans from
     camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
 canvas: {width: 0.25, height: 0.3}
-pen: {width: 0.00035, speed: 0.2, lift_seconds: 1.2}   # 0.35 mm fineliner at 0.2 m/s: ~100 m of line, ink coverage ≈ 0.5
-# lift_seconds: up and down again, 2 × pen_lift / approach_speed (0.03 m at 0.05 m/s): a lift costs 24 cm of drawing
+pen: {width: 0.0005, speed: 0.2, lift_seconds: 0.5}   # 0.5 mm fineliner at 0.2 m/s
+# lift_seconds: a lift, up and down again, as the timing makes it (measured ≈ 0.25 s each way)
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 600
+  duration: 300
   dt: 0.01
-  coefficients: 50
+  coefficients: 80
   sample: portrait
   contrast: auto
   seed: 0

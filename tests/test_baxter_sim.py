@@ -148,7 +148,8 @@ def test_the_classic_planner_is_drawn_by_the_simulated_arm_with_its_pen_lifts(tm
     assert s["strokes"] == n > 3 and s["pen_lifts"] == s["plan_info"]["pen_lifts"] == n - 1
     j = read_csv(res.out / "joints.csv")
     travel = j["phase"] == PHASES.index("travel")
-    assert travel.any() and j["tip_height"][travel].min() > 0.9 * 0.03  # the profile's pen_lift
+    lift = yaml.safe_load(PROFILE.read_text())["backend"]["params"]["pen_lift"]
+    assert travel.any() and j["tip_height"][travel].min() > 0.9 * lift
     tr = read_csv(res.out / "trajectory.csv")
     assert np.count_nonzero(np.diff(np.r_[0, tr["pen"].astype(int)]) == 1) == n
     assert s["warnings"] == [] and s["pen_on_board_share"] > 0.97

@@ -240,7 +240,7 @@ def test_camera_feedback_reduces_the_inks_error_against_open_loop(tmp_path):
     pen over regions it believes done; the camera sees them light and keeps drawing there.
     A 10 × 12 cm canvas and a 3 mm marker, so 20 s of drawing lays about the ink the target
     asks for (on the default sheet it would take minutes). Lifts cost nothing here, so where
-    the pen goes down follows the belief of the ink; with Baxter's 1.2 s lift the pen stays
+    the pen goes down follows the belief of the ink; with a lift of Baxter's 3 cm (1.2 s) the pen stays
     down through most gaps and the camera's gain shrinks to a few per cent (docs/baxter.md)."""
     data = yaml.safe_load(PROFILE.read_text())
     data["canvas"] = {"width": 0.10, "height": 0.12}
