@@ -15,7 +15,7 @@ import numpy as np
 from . import registry
 from .basis import Basis
 from .errors import ErgoframeError, IncompatibleError, PlanningError, UsageError, param
-from .ink import ComputedObserver, Pen, with_ink_metric
+from .ink import ComputedObserver, Pen, lift_along, with_ink_metric
 from .interfaces import Backend, Job, Plan, Problem
 from .profile import Profile, build, load_profile
 from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_path, write_contract
@@ -172,6 +172,15 @@ def with_pen(problem: Problem, ctl_cls, pen: Pen | None) -> Problem:
     return problem
 
 
+def with_lifts(plan: Plan, problem: Problem, ctl_cls, pen: Pen | None) -> Plan:
+    """The plan as it is drawn with the ink model on: a controller that leaves the pen to the
+    core (it does not replan from the ink and returns no ``pen_down``: E-iSAC, PTO) gets CFEC's
+    pen decision along its path (ergoframe.ink.lift_along). Unchanged for ``pen`` None."""
+    if pen is None or ctl_cls.replans or plan.pen_down is not None or problem.target is None:
+        return plan
+    return lift_along(plan, problem.target, problem.basis.size, pen)
+
+
 def _backends_with_camera() -> list[str]:
     """Installed backends that override Backend.observer (a broken plugin counts as none)."""
     return [name for name, spec in registry.specs("backend").items()
@@ -219,6 +228,9 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
                                  f"backends that have one: {', '.join(have) or '(none installed)'}")
             problem.observe = job.observer.observe
         plan, plan_seconds = run_controller(ctl, problem, dyn, progress)
+        t0 = time.perf_counter()
+        plan = with_lifts(plan, problem, ctl_cls, pen)
+        plan_seconds += time.perf_counter() - t0
         execution = backend.execute(plan, job, run)
         summary = write_contract(run, job, plan, execution, s, plan_seconds, original=original)
     return Result(out=run.out, summary=summary.to_json(), record=summary)

@@ -25,17 +25,17 @@ changing Λ_k and φ_k only (a point pen, w = 0, changes nothing).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
 
 from .basis import Basis
 from .interfaces import Observer, Plan, Problem
-from .kernels import deposit_path
+from .kernels import deposit_path, lift_run
 
 __all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "disc_factor", "footprint_factors", "with_ink_metric",
-           "Pen",
+           "Pen", "LiftRule", "LIFTS", "fit_budget", "tidy_strokes", "lift_along",
            "InkGrid", "ComputedObserver", "ink_darkness"]
 
 TONE_MAX = 0.999  # darkness read back as coverage at most −ln(1 − 0.999) ≈ 6.9
@@ -100,6 +100,26 @@ class Pen:
         return cls(width=float(p.width), lift_length=float(p.lift_seconds) * float(speed))
 
 
+@dataclass(frozen=True)
+class LiftRule:
+    """When the pen goes down (docs/design.md, "Ink"): where the coverage still owed under it is
+    at least ``pen_down_owed`` lines' worth, up again below ``pen_up_owed`` (hysteresis); the
+    target asks for tone ``darkest`` at its darkest (lowered to what the path can lay); strokes
+    shorter than ``min_stroke`` (m) are dropped and pen-up stretches shorter than ``min_gap`` or
+    ``lift_gap`` lift lengths are drawn through. CFEC's parameters of the same names default to
+    these; :func:`lift_along` applies them to a path planned without a pen."""
+
+    darkest: float = 0.85
+    pen_down_owed: float = 0.6
+    pen_up_owed: float = 0.2
+    min_stroke: float = 0.002
+    min_gap: float = 0.001
+    lift_gap: float = 0.25
+
+
+LIFTS = LiftRule()
+
+
 class InkGrid:
     """Coverage c on cells over a canvas of ``size`` (row 0 at the top)."""
 
@@ -160,3 +180,93 @@ def ink_darkness(xy, down, size, width: float, width_px: int | None = None) -> n
     g = InkGrid(size, width, width_px)
     g.add(np.asarray(xy, dtype=float), down)
     return g.darkness()
+
+
+# -- pen lifts ------------------------------------------------------------------------------
+def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0) -> np.ndarray:
+    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget, but
+    at least ``floor``."""
+    def total(beta):
+        return float(coverage(beta * density).sum())
+
+    if total(darkest) <= budget:
+        return coverage(darkest * density)
+    lo, hi = 0.0, darkest
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if total(mid) <= budget else (lo, mid)
+    return coverage(max(lo, floor) * density)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
+    """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
+    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross white target,
+    then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
+    and is left alone (unless ``final``); returns where it starts (the new commit point)."""
+    if b - a < 2:
+        return a
+    seg = np.r_[0.0, np.hypot(*np.diff(xs[a:b, :2], axis=0).T)]
+    arc = np.cumsum(seg)
+    d = down[a:b]
+    H, W = want.shape
+    Lx, Ly = grid.size
+
+    def white(i, j):
+        x, y = xs[a + i : a + j, 0], xs[a + i : a + j, 1]
+        c = np.clip((x / Lx * W).astype(int), 0, W - 1)
+        r = np.clip(((Ly - y) / Ly * H).astype(int), 0, H - 1)
+        return bool((want[r, c] <= 0).any())
+
+    # a first run that goes on from before a was committed as it is: left alone
+    keep = int(np.argmax(d != d[0])) if (a > 0 and down[a - 1] == d[0]) and (d != d[0]).any() else 0
+    if a > 0 and down[a - 1] == d[0] and not (d != d[0]).any():
+        return b  # the whole window goes on with that run
+    runs = [(i, j) for i, j in _runs(~d) if i >= keep]
+    for i, j in runs:
+        closed_left = i > 0 or a > 0
+        if closed_left and j < b - a and arc[j] - arc[max(i - 1, 0)] < gap_min and not white(i, j):
+            d[i:j] = True
+    runs = [(i, j) for i, j in _runs(d) if i >= keep]
+    for k, (i, j) in enumerate(runs):
+        if (j < b - a or final) and arc[j - 1] - arc[i] < stroke_min:
+            if j == b - a and not final:
+                continue
+            d[i:j] = False
+    if final:
+        return b
+    change = np.flatnonzero(d[1:] != d[:-1])
+    start = int(change[-1]) + 1 if len(change) else 0
+    # A last run already long enough to stay as it is (a stroke past min_stroke, a pen-up
+    # stretch past gap_min) is committed too: pending work stays bounded however long it lasts.
+    if arc[-1] - arc[start] >= (stroke_min if d[-1] else gap_min):
+        return b
+    return a + start
+
+
+def lift_along(plan: Plan, target: np.ndarray, size, pen: Pen, rule: LiftRule = LIFTS) -> Plan:
+    """``plan`` with its pen lowered only where the ink model still owes coverage: the decision
+    CFEC makes as it plans (:class:`LiftRule`), made along a path planned without it (E-iSAC,
+    PTO). The path is not changed; the target asks for the coverage the path's own length can
+    lay, and what its pen-up stretches would have drawn is simply not drawn."""
+    grid = InkGrid(size, pen.width)
+    density = np.clip(grid.resample(target), 0.0, 1.0)
+    P = np.ascontiguousarray(plan.pen, dtype=float)
+    budget = float(np.hypot(*np.diff(P, axis=0).T).sum()) * grid.per_m
+    one_line = grid.per_m * np.sqrt(grid.cell_area)
+    hi, lo = rule.pen_down_owed * one_line, rule.pen_up_owed * one_line
+    want = fit_budget(density, rule.darkest, budget, floor=min(rule.darkest, float(tone(2.0 * hi))))
+    (Lx, Ly), (H, W) = grid.size, grid.shape
+    down = np.zeros(len(P), bool)
+    down[0] = want[min(H - 1, max(0, int((Ly - P[0, 1]) / Ly * H))), min(W - 1, max(0, int(P[0, 0] / Lx * W)))] >= hi
+    lift_run(want, grid.cov, P, down, hi, lo, Lx, Ly, grid.per_m)
+    tidy_strokes(down, P, 0, len(P), want, grid, rule.min_stroke, max(rule.min_gap, rule.lift_gap * pen.lift_length),
+                 final=True)
+    strokes = len(_runs(down))
+    info = {**plan.info, "lifted_after_planning": True, "lift_rule": asdict(rule), "strokes": strokes,
+            "pen_lifts": max(0, strokes - 1)}
+    return replace(plan, pen_down=down, info=info)

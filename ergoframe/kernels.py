@@ -337,6 +337,20 @@ def deposit_path(cov, P, down, i0, i1, Lx, Ly, per_m):
             deposit(cov, P[j - 1, 0], P[j - 1, 1], P[j, 0], P[j, 1], Lx, Ly, per_m)
 
 
+@_kernel
+def lift_run(want, cov, P, down, hi, lo, Lx, Ly, per_m):
+    """:func:`ink_run`'s pen decision along a given path P (N × 2): ``down[0]`` is the first
+    sample's pen state; fills down[1:] from the coverage owed at each next sample (hysteresis
+    ``hi``/``lo``) and adds each pen-down segment's ink to ``cov``."""
+    for i in range(P.shape[0] - 1):
+        pen = down[i]
+        owed = splat_owed(want, cov, P[i + 1, 0], P[i + 1, 1], Lx, Ly, 0.0)
+        nxt = owed >= lo if pen else owed >= hi
+        down[i + 1] = nxt
+        if pen and nxt:
+            deposit(cov, P[i, 0], P[i, 1], P[i + 1, 0], P[i + 1, 1], Lx, Ly, per_m)
+
+
 @_fast_kernel
 def grid_coefficients(Cx, Cy, cov, tmp, out):
     """out[a, b] = Σ_rc Cx[a, c]·cov[r, c]·Cy[b, r]: Σ c F_k over the grid's cells (tables

@@ -293,7 +293,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
               sample=None, contrast=None, backend_params: dict | None = None, out=None, overwrite: bool = False,
               progress: Callable[[float], None] | None = None, feedback_asked: bool = False):
     """``ergoframe.draw.draw`` with several pens (it calls this when given ``pens``)."""
-    from .draw import Result, compatible_controllers, feedback_settings, run_controller, with_pen
+    from .draw import Result, compatible_controllers, feedback_settings, run_controller, with_lifts, with_pen
 
     chosen = resolve_pens(pens, profile)
     if separation not in SEPARATIONS:
@@ -344,8 +344,9 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
         n_steps = int(steps[j])
         problem = Problem(basis=basis, phik=basis.phi_k(density), duration=n_steps * s.dt, dt=s.dt,
                           x0=dyn.initial_state(here), seed=(s.seed + j) % (MAX_SEED + 1), target=density)
-        if machine is not None:
-            problem = with_pen(problem, ctl_cls, InkPen(width=pen.width, lift_length=machine.lift_length))
+        ink_pen = None if machine is None else InkPen(width=pen.width, lift_length=machine.lift_length)
+        if ink_pen is not None:
+            problem = with_pen(problem, ctl_cls, ink_pen)
             if s.feedback == "computed" and problem.ink is not None:
                 problem.observe = ComputedObserver(size, pen.width).observe
         ctl = build("controller", s.controller, profile)
@@ -354,6 +355,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
         if progress is not None:
             sub_progress = (lambda f, a=done, n=n_steps: progress((a + f * n) / total_steps))
         plan, sec = run_controller(ctl, problem, dyn, sub_progress)
+        plan = with_lifts(plan, problem, ctl_cls, ink_pen)
         done += n_steps
         seconds += sec
         down = np.ones(len(plan.t), bool) if plan.pen_down is None else np.asarray(plan.pen_down, bool)

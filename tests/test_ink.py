@@ -9,9 +9,9 @@ import pytest
 from ergoframe import render
 from ergoframe.basis import Basis
 from ergoframe.draw import draw
-from ergoframe.ink import (ComputedObserver, InkGrid, Pen, coverage, footprint_factors, ink_darkness, tone,
-                           with_ink_metric)
-from ergoframe.interfaces import Observer, Problem
+from ergoframe.ink import (ComputedObserver, InkGrid, Pen, coverage, footprint_factors, ink_darkness, lift_along,
+                           tone, with_ink_metric)
+from ergoframe.interfaces import Observer, Plan, Problem
 from ergoframe.profile import build, load_profile
 from ergoframe.target import Target
 
@@ -207,11 +207,14 @@ def _ink_on_white(run):
     return int((ink[white] < 128).sum()), int(white.sum())
 
 
-def test_with_lifts_no_ink_falls_where_the_target_is_white(tmp_path):
-    res = draw("canvas", text="N", duration=20, out=tmp_path / "ink")
+@pytest.mark.parametrize("controller", ["cfec", "eisac", "pto"])
+def test_with_lifts_no_ink_falls_where_the_target_is_white(tmp_path, controller):
+    """CFEC lifts the pen as it plans; E-iSAC and PTO get the same decision along their path."""
+    res = draw("canvas", text="N", controller=controller, duration=20, out=tmp_path / "ink")
     dark, white = _ink_on_white(res.out)
     assert white > 100_000 and dark == 0
-    old = draw("canvas", text="N", duration=20, ink=False, out=tmp_path / "old")
+    assert res.summary["scorecard"]["pen_lifts"] > 10
+    old = draw("canvas", text="N", controller=controller, duration=20, ink=False, out=tmp_path / "old")
     assert _ink_on_white(old.out)[0] > 1000  # one continuous stroke crosses the white
 
 
@@ -227,6 +230,37 @@ def test_fit_contain_margins_get_no_ink(tmp_path):
 def test_other_controllers_draw_with_the_footprint_and_no_feedback(tmp_path):
     res = draw("canvas", text="N", controller="eisac", duration=2, out=tmp_path / "e")
     assert res.summary["ink"] is True and res.summary["feedback"] == "none"
+    assert res.summary["plan_info"]["lifted_after_planning"] is True
+
+
+def test_eisac_with_lifts_keeps_a_grey_background_portraits_structure(tmp_path):
+    """E-iSAC's path, the pen lowered where ink is still owed: the face is no longer crossed by
+    the one line (point pen 0.30 → 0.62 on the built-in portrait at the canvas defaults)."""
+    img = tmp_path / "portrait.png"
+    _grey_background_portrait(img)
+    res = draw("canvas", image=img, controller="eisac", duration=40, out=tmp_path / "run")
+    card = res.summary["scorecard"]
+    assert card["structure_256"] > STRUCTURE_BOUND and card["pen_lifts"] > 10, card
+    old = draw("canvas", image=img, controller="eisac", duration=40, ink=False, out=tmp_path / "old")
+    assert old.summary["scorecard"]["structure_256"] < STRUCTURE_BOUND
+
+
+def test_lift_along_follows_the_owed_ink_with_hysteresis_and_the_lift_cost():
+    """A path crossing a dark band on white, back and forth: the pen is down on the band only,
+    goes up once the band is covered, and a dearer lift draws short gaps through."""
+    size = (0.1, 0.1)
+    target = np.full((100, 100), 0.02)  # paper with a trace of grey: a gap over it is not white
+    target[:, 40:60] = 1.0  # a dark vertical band in the middle
+    x = 0.05 + 0.045 * np.sin(np.linspace(0, 40 * np.pi, 8001))  # 20 crossings of the canvas
+    y = np.linspace(0.01, 0.09, 8001)
+    plan = Plan(t=np.arange(8001) * 0.01, x=np.c_[x, y], u=np.zeros((8001, 2)), pen=np.c_[x, y])
+    down = lift_along(plan, target, size, Pen(width=0.0005)).pen_down
+    on_band = (x > 0.041) & (x < 0.059)
+    off_band = (x < 0.039) | (x > 0.061)
+    assert not down[off_band].any() and down[on_band].mean() > 0.5
+    assert (np.diff(down.astype(int)) == 1).sum() <= 2 * 20 + 1  # no bobbing within a crossing
+    dear = lift_along(plan, target, size, Pen(width=0.0005, lift_length=0.5)).pen_down
+    assert (np.diff(dear.astype(int)) == 1).sum() < (np.diff(down.astype(int)) == 1).sum()
 
 
 def test_feedback_errors_are_one_line(run_cli, tmp_path):

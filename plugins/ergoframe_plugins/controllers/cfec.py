@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ergoframe.errors import PlanningError
 from ergoframe.interfaces import Controller, Plan
-from ergoframe.ink import InkGrid, coverage, footprint_factors, tone
+from ergoframe.ink import LIFTS, InkGrid, coverage, fit_budget, footprint_factors, tidy_strokes, tone
 from ergoframe.kernels import (CfecLaw, FeedbackTerms, InkTerms, cfec_run, deposit_path, grid_coefficients,
                                ink_run)
 
@@ -50,24 +50,24 @@ class CFEC(Controller):
             "second order: a fixed velocity gain c instead, 1/s (the published form; 0 = use "
             "pen_speed); the pen then settles near |B| / c, which depends on K"))
         # ink-true drawing (used when the problem has a pen: ergoframe draw; not reproduce)
-        darkest: float = Field(0.85, gt=0, lt=1, description=(
+        darkest: float = Field(LIFTS.darkest, gt=0, lt=1, description=(
             "ink: the tone the darkest part of the target is drawn at (1 − e^(−c) of the coverage c "
             "asked for); lighter parts in proportion to their density"))
-        pen_down_owed: float = Field(0.6, ge=0, description=(
+        pen_down_owed: float = Field(LIFTS.pen_down_owed, ge=0, description=(
             "ink: the pen goes down where the coverage still owed under it is at least this many "
             "lines' worth (one line across a cell of the ink grid = one)"))
-        pen_up_owed: float = Field(0.2, ge=0, description=(
+        pen_up_owed: float = Field(LIFTS.pen_up_owed, ge=0, description=(
             "ink: the pen goes up where less than this many lines' worth is owed (hysteresis: "
             "at most pen_down_owed)"))
         pen_up_weight: float = Field(0.2, ge=0, le=1, description=(
             "ink: the weight of pen-up travel in the time average (0: only ink counts; > 0 keeps "
             "the pen moving on once what it hovers over is done)"))
-        min_stroke: float = Field(0.002, ge=0, description=(
+        min_stroke: float = Field(LIFTS.min_stroke, ge=0, description=(
             "ink: strokes shorter than this, m, are not drawn (nor shorter than the pen's lift length)"))
-        min_gap: float = Field(0.001, ge=0, description=(
+        min_gap: float = Field(LIFTS.min_gap, ge=0, description=(
             "ink: pen-up stretches shorter than this, m, are drawn through (nor shorter than the "
             "pen's lift length), unless they cross white target"))
-        lift_gap: float = Field(0.25, ge=0, description=(
+        lift_gap: float = Field(LIFTS.lift_gap, ge=0, description=(
             "ink: pen-up stretches shorter than this many of the pen's lift lengths are drawn through "
             "(1: a lift must spare as much path as the machine draws in its time)"))
         ink_budget: float = Field(1.0, gt=0, description=(
@@ -141,7 +141,7 @@ class CFEC(Controller):
         one_line = grid.per_m * np.sqrt(grid.cell_area)
         hi, lo = p.pen_down_owed * one_line, p.pen_up_owed * one_line
         # ... but the darkest part always asks for the pen (a short drawing draws it first)
-        want = _fit_budget(density, p.darkest, budget, floor=min(p.darkest, float(tone(2.0 * hi))))
+        want = fit_budget(density, p.darkest, budget, floor=min(p.darkest, float(tone(2.0 * hi))))
         if not want.sum() > 0:
             raise PlanningError("cfec: the target asks for no ink")
         g = footprint_factors(basis, pen.width)
@@ -190,7 +190,7 @@ class CFEC(Controller):
                 xs[i1] = state
             t1 = time.perf_counter()
             last = N + 1 if i1 == N + 1 else i1
-            commit = _tidy(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
+            commit = tidy_strokes(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
             if problem.observe is not None:
                 dark = np.asarray(problem.observe(plan, commit), dtype=float)
                 cov[:] = coverage(grid.resample(dark))  # what is on the paper, as coverage
@@ -220,68 +220,3 @@ class CFEC(Controller):
                 "max_replan_s": float(tm[:, 1].max())}
         return Plan(t=problem.times, x=xs[:, : dynamics.n], u=us, pen=xs[:, :2].copy(), info=info,
                     pen_down=down.copy())
-
-
-def _fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0) -> np.ndarray:
-    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget, but
-    at least ``floor``."""
-    def total(beta):
-        return float(coverage(beta * density).sum())
-
-    if total(darkest) <= budget:
-        return coverage(darkest * density)
-    lo, hi = 0.0, darkest
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if total(mid) <= budget else (lo, mid)
-    return coverage(max(lo, floor) * density)
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    return list(zip(edges[::2], edges[1::2]))
-
-
-def _tidy(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
-    """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
-    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross white target,
-    then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
-    and is left alone (unless ``final``); returns where it starts (the new commit point)."""
-    if b - a < 2:
-        return a
-    seg = np.r_[0.0, np.hypot(*np.diff(xs[a:b, :2], axis=0).T)]
-    arc = np.cumsum(seg)
-    d = down[a:b]
-    H, W = want.shape
-    Lx, Ly = grid.size
-
-    def white(i, j):
-        x, y = xs[a + i : a + j, 0], xs[a + i : a + j, 1]
-        c = np.clip((x / Lx * W).astype(int), 0, W - 1)
-        r = np.clip(((Ly - y) / Ly * H).astype(int), 0, H - 1)
-        return bool((want[r, c] <= 0).any())
-
-    # a first run that goes on from before a was committed as it is: left alone
-    keep = int(np.argmax(d != d[0])) if (a > 0 and down[a - 1] == d[0]) and (d != d[0]).any() else 0
-    if a > 0 and down[a - 1] == d[0] and not (d != d[0]).any():
-        return b  # the whole window goes on with that run
-    runs = [(i, j) for i, j in _runs(~d) if i >= keep]
-    for i, j in runs:
-        closed_left = i > 0 or a > 0
-        if closed_left and j < b - a and arc[j] - arc[max(i - 1, 0)] < gap_min and not white(i, j):
-            d[i:j] = True
-    runs = [(i, j) for i, j in _runs(d) if i >= keep]
-    for k, (i, j) in enumerate(runs):
-        if (j < b - a or final) and arc[j - 1] - arc[i] < stroke_min:
-            if j == b - a and not final:
-                continue
-            d[i:j] = False
-    if final:
-        return b
-    change = np.flatnonzero(d[1:] != d[:-1])
-    start = int(change[-1]) + 1 if len(change) else 0
-    # A last run already long enough to stay as it is (a stroke past min_stroke, a pen-up
-    # stretch past gap_min) is committed too: pending work stays bounded however long it lasts.
-    if arc[-1] - arc[start] >= (stroke_min if d[-1] else gap_min):
-        return b
-    return a + start
