@@ -207,15 +207,17 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
         for name in images:
             path = gallery.path(name)
             grey = load_image(path)
-            tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit)
             row: dict = {"robot": robot, "image": name}
             for when, ink in (("before", False), ("after", True)):
                 old = {} if ink else OLD_DEFAULTS.get(robot, {})
+                detail = profile.draw.detail if ink else 0.0  # before: the image as main took it, unsharpened
+                tgt = Target.from_grey(grey, profile.size, str(path), profile.draw.contrast, fit=profile.draw.fit,
+                                       detail=detail)
                 prof = profile if "pen_width" not in old else \
                     profile.model_copy(update={"pen": profile.pen.model_copy(update={"width": old["pen_width"]})})
                 s = Settings.resolve(profile.draw, duration=old.get("duration"), dt=None,
                                      coefficients=old.get("coefficients"), controller=None, dynamics=None, seed=None,
-                                     fit=None, ink=ink,
+                                     fit=None, ink=ink, detail=detail,
                                      feedback=None if ink else "none")
                 t0 = time.perf_counter()
                 res = _draw(prof, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,

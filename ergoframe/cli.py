@@ -18,7 +18,8 @@ _EPILOG = ("Examples:\n  ergoframe draw\n  ergoframe draw --text N --duration 60
 FLAGS = {
     "robot": "--robot", "image": "--image", "text": "--text", "sample": "--sample",
     "controller": "--controller", "dynamics": "--dynamics", "duration": "--duration",
-    "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "seed": "--seed", "fit": "--fit",
+    "coefficients": "--coefficients", "dt": "--dt", "contrast": "--contrast", "detail": "--detail", "seed": "--seed",
+    "fit": "--fit",
     "feedback": "--feedback", "ink": "--no-ink",
     "backend_params": "--backend-param", "out": "--out", "overwrite": "--overwrite", "grid": "--grid",
     "run_dir": "RUN_DIR", "planners": "--planners", "drawing": "DRAWING", "figure": "--figure",
@@ -78,6 +79,9 @@ def build_parser(backend=None) -> argparse.ArgumentParser:
     d.add_argument("--dt", type=_positive_float("--dt"), help="control period, seconds")
     d.add_argument("--contrast", choices=("auto", "none", "clahe"),
                    help="contrast step before φ ∝ 1 − I (default auto: background level becomes white)")
+    d.add_argument("--detail", type=_positive_float("--detail"), metavar="AMOUNT",
+                   help="after the contrast step, sharpen small dark features (eyes, glasses, a mouth) by this "
+                   "amount of unsharp masking; 0 turns it off (profile default)")
     d.add_argument("--fit", metavar="contain|cover|crop:x0,y0,x1,y1",
                    help="how the image fits the canvas: contain (whole image, white margins; the default), "
                    "cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 (that box, in "
@@ -292,8 +296,8 @@ def cmd_draw(a) -> int:
     try:
         res = draw(a.robot, image=a.image, text=a.text, sample=a.sample, controller=a.controller,
                    dynamics=a.dynamics, duration=a.duration, coefficients=a.coefficients, dt=a.dt,
-                   contrast=a.contrast, seed=a.seed, fit=a.fit, feedback=a.feedback, ink=a.ink,
-                   backend_params=_backend_params(a), out=a.out,
+                   contrast=a.contrast, detail=a.detail, seed=a.seed, fit=a.fit, feedback=a.feedback,
+                   ink=a.ink, backend_params=_backend_params(a), out=a.out,
                    overwrite=a.overwrite, progress=update, pens=a.pens, separation=a.separation)
     finally:
         if bar is not None:

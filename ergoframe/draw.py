@@ -107,13 +107,15 @@ def run_controller(ctl, problem: Problem, dyn, progress=None) -> tuple[Plan, flo
 
 def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, controller=None,
          dynamics=None, duration=None, coefficients=None, dt=None, contrast=None, seed=None,
-         fit=None, feedback=None, ink=None, backend_params: dict | None = None, out: str | Path | None = None,
-         overwrite: bool = False, progress: Callable[[float], None] | None = None, pens=None,
+         fit=None, feedback=None, ink=None, detail=None, backend_params: dict | None = None,
+         out: str | Path | None = None, overwrite: bool = False, progress: Callable[[float], None] | None = None, pens=None,
          separation: str = "gcr") -> Result:
     """Plan an ergodic drawing and execute it on a robot; returns where the run went.
 
     ``fit``: how the image fits the canvas, ``contain``, ``cover`` or ``crop:x0,y0,x1,y1``
     (ergoframe.target.parse_fit; default the profile's ``draw.fit``).
+    ``detail``: sharpen the image after the contrast step by this amount (ergoframe.target.sharpen;
+    default the profile's ``draw.detail``).
     ``ink``: plan the ink (pen footprint, tone, lifts; default the profile's ``draw.ink``);
     ``feedback``: ``none``, ``computed`` or ``camera``, what a controller that replans
     replans from (default the profile's ``draw.feedback``; a controller that does not replan
@@ -131,7 +133,7 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                               overrides_source=param("backend_params"))
     s = Settings.resolve(profile.draw, duration=duration, dt=dt, coefficients=coefficients,
                          controller=controller, dynamics=dynamics, seed=seed, fit=fit,
-                         feedback=feedback, ink=ink)
+                         feedback=feedback, ink=ink, detail=detail)
     if dynamics is None:
         s = _fit_dynamics(profile, s)
     if pens is not None:  # one plan per pen on this canvas, then the same backend and contract
@@ -141,7 +143,8 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                          contrast=contrast, backend_params=backend_params, out=out, overwrite=overwrite,
                          progress=progress, feedback_asked=feedback is not None)
     grey, source = _choose_source(profile, image, text, sample)
-    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit)
+    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit,
+                              detail=s.detail)
 
     return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey,
                  feedback_asked=feedback is not None)

@@ -40,7 +40,7 @@ from .interfaces import Job, Plan, Problem
 from .profile import MAX_SEED, PenSpec, Profile, build
 from .render import drawing_width_px, ink
 from .run import RunDir, Settings, write_contract
-from .target import TARGET_WIDTH_PX, Target, fit_box, load_image, parse_fit
+from .target import TARGET_WIDTH_PX, Target, fit_box, load_image, parse_fit, sharpen
 
 __all__ = ["Pen", "PALETTES", "SEPARATIONS", "resolve_pens", "fit_colour", "separate", "stacked_fraction",
            "draw_pens", "pen_ranges", "colour_preview", "drawn_overlap", "changes_pens", "pen_changing_backends"]
@@ -148,9 +148,10 @@ def _stretch(rgb: np.ndarray, mode: str) -> np.ndarray:
 
 
 def fit_colour(rgb: np.ndarray, size: tuple[float, float], contrast: str = "auto", fit: str = "contain",
-               width_px: int = SEPARATION_PX) -> np.ndarray:
+               width_px: int = SEPARATION_PX, detail: float = 0.0) -> np.ndarray:
     """A colour image placed on the canvas grid as Target.from_grey places a grey one (the
-    part ``fit`` selects, contrast step, aspect kept, centred, white paper around): H × W × 3."""
+    part ``fit`` selects, contrast step, aspect kept, sharpened by ``detail`` channel by channel,
+    centred, white paper around): H × W × 3."""
     r0, r1, c0, c1 = fit_box(rgb.shape[:2], size, fit)
     img = _stretch(np.asarray(rgb, float)[r0:r1, c0:c1], contrast)
     W = int(width_px)
@@ -160,7 +161,7 @@ def fit_colour(rgb: np.ndarray, size: tuple[float, float], contrast: str = "auto
     if parse_fit(fit)[0] == "cover":
         w, h = W, H
     interp = cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC
-    fitted = np.clip(cv2.resize(img.astype(np.float32), (w, h), interpolation=interp), 0.0, 1.0)
+    fitted = sharpen(np.clip(cv2.resize(img.astype(np.float32), (w, h), interpolation=interp), 0.0, 1.0), detail)
     canvas = np.ones((H, W, 3))
     x0, y0 = (W - w) // 2, (H - h) // 2
     canvas[y0 : y0 + h, x0 : x0 + w] = fitted
@@ -302,7 +303,7 @@ def draw_pens(profile: Profile, s: Settings, *, pens, separation: str = "gcr", i
     _backend_changes_pens(profile.backend.name)
     rgb, source = _source_rgb(profile, image, text, sample)
     size = profile.size
-    canvas_rgb = fit_colour(rgb, size, contrast or profile.draw.contrast, s.fit)
+    canvas_rgb = fit_colour(rgb, size, contrast or profile.draw.contrast, s.fit, detail=s.detail)
     cover = separate(canvas_rgb, chosen, separation)
     if cover.max() < 1.0 / 255:
         raise UsageError(f"{source}: the image is blank (no ink for any pen), so there is nothing to draw")

@@ -132,6 +132,10 @@ class DrawDefaults(_Strict):
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
     contrast: Literal["auto", "none", "clahe"] = "auto"
+    detail: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description=(
+        "after the contrast step, sharpen the image by this amount of unsharp masking (blur 1/64 of "
+        "the image's width): small dark features — eyes, glasses, a mouth — stand out from their "
+        "surroundings (0: off)"))
     fit: str = Field("contain", description="how an image fits the canvas: contain (whole image, white "
                      "margins), cover (fill the canvas, crop the overflow, centred) or crop:x0,y0,x1,y1 "
                      "(that box, fractions of the image's width and height from its top-left corner)")

@@ -358,9 +358,9 @@ def reproduce(out: str | Path, duration: float | None = None, cells=None, robot:
             raise UsageError(f"{param('cells')}: cell {cell.key} draws image '{cell.image}', which the grid "
                              f"does not define (it has {', '.join(grid.images)})")
     # every cell is a point: the same draw() keywords the cells were always drawn with, in the
-    # paper's setting: a point pen, one continuous stroke, open loop (no ink model)
+    # paper's setting: a point pen, one continuous stroke, open loop (no ink model), the image unsharpened
     points = resolve([(cell.key, {"robot": robot, "controller": cell.controller, "dynamics": cell.dynamics,
-                                  "duration": duration, "ink": False, "feedback": "none",
+                                  "duration": duration, "ink": False, "feedback": "none", "detail": 0.0,
                                   **grid.images[cell.image]}) for cell in cells],
                      where=grid.source or GRID_FILE, base=Path(grid.source).parent if grid.source else ".")
     try:

@@ -66,7 +66,8 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 # -- models --------------------------------------------------------------------------------
 FEEDBACKS = ("none", "computed", "camera")
-LATER_KEYS = ("ink", "feedback")  # keys a summary of this schema version may lack (their defaults apply)
+MAX_DETAIL = 10.0
+LATER_KEYS = ("ink", "feedback", "detail")  # keys a summary of this schema version may lack (their defaults apply)
 
 
 class Settings(BaseModel):
@@ -92,6 +93,9 @@ class Settings(BaseModel):
     feedback: str = _q("what the plan was replanned from: none (open loop), computed (the ink model of "
                        "the plan so far) or camera (the backend's camera); none in a run written before "
                        "this key", "-", "none")
+    detail: float = _q("the target's detail step: the fitted image sharpened by this amount of unsharp "
+                       "masking (ergoframe.target.sharpen); 0 in a run written before this key", "1", 0.0,
+                       ge=0, le=MAX_DETAIL, allow_inf_nan=False)
     controller_params: dict[str, Any] = _q("the controller's parameters (units: its Params)", "-",
                                            default_factory=dict)
 
@@ -710,6 +714,7 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "fit": settings.fit,
         "ink": settings.ink,
         "feedback": settings.feedback,
+        "detail": settings.detail,
         "metric_final": metric_final,
         "metric_uniform": basis.metric(basis.phi_k(np.ones_like(target.density)), phik),
         "likeness": likeness(xy_u, target.density, size),
@@ -749,8 +754,13 @@ def _scorecard(job, ex, t: np.ndarray, xy: np.ndarray, ink: np.ndarray, original
         grey, name = 1.0 - job.target.density, "target.png"
     else:
         grey, name = original, job.target.source
+    target = job.target
+    if getattr(target, "detail", 0.0) > 0 and original is not None:  # judged against the image as given
+        from .target import Target
+
+        target = Target.from_grey(original, job.size, name, target.contrast, fit=target.fit)
     card = score(drawing, grey, coefficients=job.problem.basis.K, robot_seconds=seconds, image_source=name,
-                 ink=ink, target=job.target).card
+                 ink=ink, target=target).card
     return {k: card[k] for k in Scorecard.model_fields}
 
 

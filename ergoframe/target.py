@@ -27,7 +27,7 @@ from .errors import InputError, UsageError, param
 from .interfaces import quote
 
 __all__ = ["Target", "load_image", "check_image_file", "render_text", "load_sample", "sample_names", "CONTRASTS",
-           "FITS", "FIT_HELP", "parse_fit", "fit_spec", "fit_box"]
+           "FITS", "FIT_HELP", "parse_fit", "fit_spec", "fit_box", "sharpen", "DETAIL_BLUR"]
 
 # A decoded image larger than this is read at a reduced scale, so memory stays bounded.
 MAX_FULL_PIXELS = 40_000_000
@@ -284,6 +284,21 @@ def adjust_contrast(grey: np.ndarray, mode: str = "auto") -> np.ndarray:
     return np.clip((g - black) / (white - black), 0.0, 1.0)
 
 
+DETAIL_BLUR = 1.0 / 64  # the unsharp mask's blur, as a share of the fitted image's width
+
+
+def sharpen(grey: np.ndarray, amount: float) -> np.ndarray:
+    """Unsharp masking, g + amount·(g − G_σ g) clipped to [0, 1], σ = DETAIL_BLUR × the image's
+    width: a feature darker than its surroundings at that scale (an eye, a glasses frame, a
+    mouth) gets darker and its surroundings lighter, flat tones are unchanged. The blur mirrors
+    the image at its border, so the border itself is not an edge."""
+    g = np.asarray(grey, dtype=float)
+    if amount <= 0:
+        return g
+    sigma = max(1.0, DETAIL_BLUR * g.shape[1])
+    return np.clip(g + amount * (g - cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)), 0.0, 1.0)
+
+
 def parse_fit(spec: str) -> tuple[str, tuple[float, float, float, float] | None]:
     """``(mode, box)`` of a fit: ``("contain", None)``, ``("cover", None)`` or
     ``("crop", (x0, y0, x1, y1))``. A bad value is a one-line UsageError naming the value
@@ -350,13 +365,19 @@ class Target:
     density: np.ndarray
     size: tuple[float, float]
     source: str
+    # how from_grey made it: a scorecard judges a drawing against the image as given, unsharpened
+    contrast: str = "auto"
+    fit: str = "contain"
+    detail: float = 0.0
 
     @classmethod
     def from_grey(cls, grey: np.ndarray, size: tuple[float, float], source: str,
-                  contrast: str = "auto", width_px: int = TARGET_WIDTH_PX, fit: str = "contain") -> "Target":
+                  contrast: str = "auto", width_px: int = TARGET_WIDTH_PX, fit: str = "contain",
+                  detail: float = 0.0) -> "Target":
         """The target of a grey image: the part ``fit`` selects (:func:`fit_box`), its
         contrast step (judged on that part), fitted inside the canvas keeping its aspect
-        ratio, centred, white paper around."""
+        ratio and sharpened by ``detail`` (:func:`sharpen`, at the fitted size), centred, white
+        paper around."""
         r0, r1, c0, c1 = fit_box(np.shape(grey), size, fit)
         g = adjust_contrast(np.asarray(grey)[r0:r1, c0:c1], contrast)
         W = int(width_px)
@@ -367,7 +388,7 @@ class Target:
         if parse_fit(fit)[0] == "cover":  # the part has the canvas's aspect to a pixel: fill it all
             w, h = W, H
         interp = cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC
-        fitted = np.clip(cv2.resize(g, (w, h), interpolation=interp), 0.0, 1.0)
+        fitted = sharpen(np.clip(cv2.resize(g, (w, h), interpolation=interp), 0.0, 1.0), detail)
         canvas = np.ones((H, W))
         x0, y0 = (W - w) // 2, (H - h) // 2
         canvas[y0 : y0 + h, x0 : x0 + w] = fitted
@@ -376,7 +397,8 @@ class Target:
         if peak < 1.0 / 255:
             raise InputError(f"{source}: the image is blank (no dark pixels), so there is nothing to draw")
         png = np.round(255 * (1 - dark / peak)).astype(np.uint8)
-        return cls(density=1.0 - png.astype(float) / 255, size=tuple(map(float, size)), source=source)
+        return cls(density=1.0 - png.astype(float) / 255, size=tuple(map(float, size)), source=source,
+                   contrast=contrast, fit=fit, detail=float(detail))
 
     def png(self) -> np.ndarray:
         """The 8-bit grey image written as target.png (dark = dense)."""

@@ -30,7 +30,7 @@ __all__ = ["ergoframe", "document_from_run"]
 PX_PER_MM = vp.convert_length("mm")
 # ergoframe's parameter names → this command's options, for error messages.
 _OPTIONS = {"duration": "--duration", "dt": "--dt", "coefficients": "--coefficients", "seed": "--seed",
-            "fit": "--fit", "contrast": "--contrast", "controller": "--controller", "dynamics": "--dynamics",
+            "fit": "--fit", "contrast": "--contrast", "detail": "--detail", "controller": "--controller", "dynamics": "--dynamics",
             "pens": "--pens", "separation": "--separation", "out": "--run-dir", "image": "IMAGE"}
 
 
@@ -83,13 +83,14 @@ def document_from_run(run_dir: str | Path) -> vp.Document:
 @click.option("--controller", help="controller plugin (profile default)")
 @click.option("--dynamics", help="dynamics plugin (profile default)")
 @click.option("--contrast", type=click.Choice(["auto", "none", "clahe"]), help="contrast step (profile default)")
+@click.option("--detail", type=click.FloatRange(min=0), help="sharpen small dark features by this amount (profile default)")
 @click.option("--fit", help="contain, cover or crop:x0,y0,x1,y1 (profile default)")
 @click.option("--seed", type=click.IntRange(min=0), help="random seed")
 @click.option("--run-dir", type=click.Path(file_okay=False), help="keep ergoframe's run directory here")
 @click.option("--overwrite", is_flag=True, help="replace an earlier run at --run-dir")
 @vpype_cli.global_processor
 def ergoframe(document: vp.Document, image, robot, pens, separation, duration, coefficients, dt, controller,
-              dynamics, contrast, fit, seed, run_dir, overwrite) -> vp.Document:
+              dynamics, contrast, detail, fit, seed, run_dir, overwrite) -> vp.Document:
     """Draw IMAGE by ergodic control (ergoframe) and add it as new layers, one per pen.
 
     The page size becomes the profile's sheet. Everything after this command sees ordinary
@@ -101,7 +102,7 @@ def ergoframe(document: vp.Document, image, robot, pens, separation, duration, c
         with tempfile.TemporaryDirectory(prefix="ergoframe-vpype-") as tmp:
             out = Path(run_dir) if run_dir else Path(tmp) / "run"
             res = draw(robot, image=image, controller=controller, dynamics=dynamics, duration=duration,
-                       coefficients=coefficients, dt=dt, contrast=contrast, seed=seed, fit=fit, out=out,
+                       coefficients=coefficients, dt=dt, contrast=contrast, detail=detail, seed=seed, fit=fit, out=out,
                        overwrite=overwrite, pens=pens, separation=separation)
             drawn = document_from_run(res.out)
     except ErgoframeError as exc:

@@ -4,14 +4,13 @@
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in ArmSimParams (arm_sim/params.py).
 #
-# The drawing is the same size as the other arm profiles' (docs/arms.md, Speed): 300 s of
-# planned drawing on a 25 × 30 cm portrait-shaped sheet with a 0.5 mm fineliner (~60 m of
-# line), K = 80 so the eyes, nose and mouth get coefficients of their own. A pen with inertia
-# (double integrator, turn radius v²/a ≈ 13 mm) draws smooth strokes the arm can follow. The
-# arm's limits and the ink model's ~250 pen lifts (1 cm at 10 cm/s, as on the other arms: the
-# simulated board is exactly where the plan puts it) make it ~750 s of simulated drawing,
-# ~30 s for the whole command on two cores. --duration 600 draws the denser face of before
-# (~1,500 s simulated, ~50 s).
+# The drawing is about the size of the other arm profiles' (docs/arms.md, Speed): 240 s of
+# planned drawing on a 25 × 30 cm portrait-shaped sheet with a 0.5 mm fineliner, K = 80 so the
+# eyes, nose and mouth get coefficients of their own, the image sharpened (draw.detail:
+# 2) so they stand out. A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm)
+# draws smooth strokes the arm can follow. The arm's limits and the ink model's ~350 pen lifts
+# (1 cm at 10 cm/s, as on the other arms: the simulated board is exactly where the plan puts
+# it) make it ~740 s of simulated drawing, ~30 s for the whole command on two cores.
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
@@ -59,11 +58,12 @@ pen: {width: 0.0005, speed: 0.2, lift_seconds: 0.5}   # 0.5 mm fineliner at 0.2 
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 300
+  duration: 240
   dt: 0.01
   coefficients: 80
   sample: portrait
   contrast: auto
+  detail: 2                 # sharpen small dark features (eyes, glasses, a mouth): docs/photos.md, section 5
   seed: 0
 dynamics:
   double_integrator: {max_acceleration: 3.0}    # m/s²

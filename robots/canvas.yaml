@@ -17,6 +17,7 @@ draw:
   coefficients: 50
   sample: portrait
   contrast: auto
+  detail: 2                 # sharpen small dark features (eyes, glasses, a mouth): docs/photos.md, section 5
   seed: 0
 dynamics:
   double_integrator: {max_acceleration: 200.0}    # m/s²; turn radius v²/a ≈ 3 mm

@@ -139,7 +139,8 @@ def test_the_joint_log_has_commanded_and_simulated_joints(run):
 def test_the_classic_planner_is_drawn_by_the_simulated_arm_with_its_pen_lifts(tmp_path):
     from ergoframe_plugins.backends.arm.planning import PHASES
 
-    res = draw(profile_with(tmp_path), text="L", controller="classic", duration=6.0, coefficients=20,
+    # detail 0: the unsharpened letter gives the stroke planner several strokes in 6 s (2 at detail 2)
+    res = draw(profile_with(tmp_path), text="L", controller="classic", duration=6.0, coefficients=20, detail=0,
                out=tmp_path / "run")
     s = res.summary
     # the profile's default dynamics (a pen with inertia) cannot be timed stroke by stroke

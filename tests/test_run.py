@@ -112,7 +112,7 @@ def test_open_reads_the_run_through_the_model(run_dir):
     assert isinstance(run.summary, Summary)
     assert run.summary.controller == "cfec" and run.size == (0.18, 0.2)
     assert run.settings == Settings(controller="cfec", dynamics=run.summary.dynamics, duration=2.0,
-                                    dt=run.summary.dt, coefficients=10, seed=0, ink=True, feedback="computed",
+                                    dt=run.summary.dt, coefficients=10, seed=0, ink=True, feedback="computed", detail=2.0,
                                     controller_params=run.summary.controller_params)
     tr = run.trajectory()
     # the ink model's pen lifts: trajectory.csv carries the pen column

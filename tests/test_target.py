@@ -100,3 +100,35 @@ def test_samples_ship_inside_the_package():
         assert g.ndim == 2 and 0 <= g.min() < g.max() <= 1
     with pytest.raises(UsageError, match="Did you mean 'portrait'"):
         load_sample("portrat")
+
+
+# -- the detail step (unsharp masking after the contrast step) -------------------------------
+def test_detail_darkens_a_small_dark_feature_and_leaves_flat_tones_alone():
+    from ergoframe.target import sharpen
+
+    grey = np.full((200, 300), 0.6)
+    grey[95:105, 145:155] = 0.4  # a small dark feature, an eye at this scale
+    out = sharpen(grey, 2.0)
+    assert out[100, 150] < 0.4 - 0.1  # darker than it was
+    assert out[100, 170] > 0.6  # a light halo beside it
+    assert np.allclose(out[:40], 0.6) and np.allclose(out[:, :60], 0.6)  # flat tone, borders included
+    assert np.array_equal(sharpen(grey, 0.0), grey)
+
+
+def test_detail_is_applied_to_the_fitted_image_only_and_recorded(tmp_path):
+    """The white paper around a contained image stays white (no dark frame at the image's
+    border), and the run records the amount it was drawn with."""
+    from ergoframe.draw import draw
+
+    img = tmp_path / "grey.png"
+    cv2.imwrite(str(img), np.full((100, 300), 150, np.uint8))  # flat mid-grey, wider than the canvas
+    plain = Target.from_grey(cv2.imread(str(img), 0) / 255.0, (0.2, 0.2), "g", contrast="none")
+    sharp = Target.from_grey(cv2.imread(str(img), 0) / 255.0, (0.2, 0.2), "g", contrast="none", detail=3.0)
+    assert np.array_equal(plain.density, sharp.density)
+    res = draw("canvas", text="N", detail=1.5, duration=1, out=tmp_path / "run")
+    assert res.summary["detail"] == 1.5
+
+
+def test_a_bad_detail_is_a_one_line_error(run_cli, tmp_path):
+    code, _, err = run_cli("draw", "--text", "N", "--detail", "-1", "--out", tmp_path / "r")
+    assert code == 2 and "--detail" in err and len(err.strip().splitlines()) == 1, err

@@ -78,7 +78,9 @@ def test_vpype_gwrite_of_an_ergoframe_drawing_pauses_between_layers(colour_png, 
     cfg.write_text('[gwrite.pens]\ndocument_start = "G21\\nG90\\n"\nsegment_first = "G0 X{x:.3f} Y{y:.3f}\\nM3 S90\\n"\n'
                    'segment = "G1 X{x:.3f} Y{y:.3f}\\n"\nline_end = "M5\\n"\nlayer_join = "M0\\n"\n'
                    'unit = "mm"\ninvert_y = true\n')
-    res = vpype("-c", cfg, "ergoframe", "--pens", "black,red", "-d", 4, "-K", 16, "--run-dir", "run", colour_png,
+    # --detail 0: in 4 s the sharpened picture's red is not worth a stroke, and the test needs two pens
+    res = vpype("-c", cfg, "ergoframe", "--pens", "black,red", "-d", 4, "-K", 16, "--detail", 0, "--run-dir", "run",
+                colour_png,
                 "linesort", "gwrite", "-p", "pens", "out.gcode", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
