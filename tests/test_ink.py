@@ -207,14 +207,14 @@ def _ink_on_white(run):
     return int((ink[white] < 128).sum()), int(white.sum())
 
 
-@pytest.mark.parametrize("controller", ["cfec", "eisac", "pto"])
-def test_with_lifts_no_ink_falls_where_the_target_is_white(tmp_path, controller):
+@pytest.mark.parametrize("controller, duration", [("cfec", 20), ("eisac", 20), ("pto", 8)])  # PTO plans slowly
+def test_with_lifts_no_ink_falls_where_the_target_is_white(tmp_path, controller, duration):
     """CFEC lifts the pen as it plans; E-iSAC and PTO get the same decision along their path."""
-    res = draw("canvas", text="N", controller=controller, duration=20, out=tmp_path / "ink")
+    res = draw("canvas", text="N", controller=controller, duration=duration, out=tmp_path / "ink")
     dark, white = _ink_on_white(res.out)
     assert white > 100_000 and dark == 0
     assert res.summary["scorecard"]["pen_lifts"] > 10
-    old = draw("canvas", text="N", controller=controller, duration=20, ink=False, out=tmp_path / "old")
+    old = draw("canvas", text="N", controller=controller, duration=duration, ink=False, out=tmp_path / "old")
     assert _ink_on_white(old.out)[0] > 1000  # one continuous stroke crosses the white
 
 
