@@ -10,7 +10,7 @@
 # 2) so they stand out. A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm)
 # draws smooth strokes the arm can follow. The arm's limits and the ink model's ~350 pen lifts
 # (1 cm at 10 cm/s, as on the other arms: the simulated board is exactly where the plan puts
-# it) make it ~740 s of simulated drawing, ~30 s for the whole command on two cores.
+# it) make it ~740 s of simulated drawing, ~34 s for the whole command on two cores.
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
