@@ -4,13 +4,13 @@
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in ArmSimParams (arm_sim/params.py).
 #
-# The drawing is about the size of the other arm profiles' (docs/arms.md, Speed): 240 s of
+# The drawing is about the size of the other arm profiles' (docs/arms.md, Speed): 200 s of
 # planned drawing on a 25 × 30 cm portrait-shaped sheet with a 0.5 mm fineliner, K = 80 so the
 # eyes, nose and mouth get coefficients of their own, the image sharpened (draw.detail:
 # 2) so they stand out. A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm)
-# draws smooth strokes the arm can follow. The arm's limits and the ink model's ~350 pen lifts
+# draws smooth strokes the arm can follow. The arm's limits and the ink model's ~320 pen lifts
 # (1 cm at 10 cm/s, as on the other arms: the simulated board is exactly where the plan puts
-# it) make it ~740 s of simulated drawing, ~34 s for the whole command on two cores.
+# it) make it ~640 s of simulated drawing, ~26 s for the whole command on two cores.
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
 backend:
@@ -58,7 +58,7 @@ pen: {width: 0.0005, speed: 0.2, lift_seconds: 0.5}   # 0.5 mm fineliner at 0.2 
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 240
+  duration: 200
   dt: 0.01
   coefficients: 80
   sample: portrait
