@@ -42,6 +42,7 @@ __all__ = ["Profile", "load_profile", "profile_paths", "build", "SECTIONS", "loa
 
 MAX_COEFFICIENTS = 200
 MAX_STEPS = 5_000_000  # duration / dt beyond this is a mistake, not a drawing
+MAX_DETAIL = 10.0  # unsharp amount: far past what any drawing wants (2 is the shipped default)
 MAX_SEED = 2**63 - 1  # seeds fit a signed 64-bit integer (numpy, other languages)
 
 # What a profile may hold (docs/plugins.md, "Robot profiles"). The shipped profiles
@@ -132,7 +133,7 @@ class DrawDefaults(_Strict):
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
     contrast: Literal["auto", "none", "clahe"] = "auto"
-    detail: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description=(
+    detail: float = Field(0.0, ge=0, le=MAX_DETAIL, allow_inf_nan=False, description=(
         "after the contrast step, sharpen the image by this amount of unsharp masking (blur 1/64 of "
         "the image's width): small dark features — eyes, glasses, a mouth — stand out from their "
         "surroundings (0: off)"))

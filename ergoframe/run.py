@@ -40,8 +40,8 @@ from pydantic.json_schema import SkipJsonSchema
 
 from . import __version__, render
 from .errors import ErgoframeError, InputError, OutputError, PlanningError, UsageError, param
-from .profile import (CANVAS_RANGE, DT_RANGE, MAX_ASPECT, MAX_COEFFICIENTS, MAX_DURATION, MAX_SEED, MAX_STEPS,
-                      PEN_WIDTH_RANGE)
+from .profile import (CANVAS_RANGE, DT_RANGE, MAX_ASPECT, MAX_COEFFICIENTS, MAX_DETAIL, MAX_DURATION, MAX_SEED,
+                      MAX_STEPS, PEN_WIDTH_RANGE)
 from .score import Drawing, Scorecard, score
 
 __all__ = ["CONTRACT", "SCHEMA_VERSION", "SCHEMA_PATH", "MAX_STEPS", "Settings", "Summary", "CanvasSize",
@@ -66,7 +66,6 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 # -- models --------------------------------------------------------------------------------
 FEEDBACKS = ("none", "computed", "camera")
-MAX_DETAIL = 10.0
 LATER_KEYS = ("ink", "feedback", "detail")  # keys a summary of this schema version may lack (their defaults apply)
 
 
@@ -755,7 +754,7 @@ def _scorecard(job, ex, t: np.ndarray, xy: np.ndarray, ink: np.ndarray, original
     else:
         grey, name = original, job.target.source
     target = job.target
-    if getattr(target, "detail", 0.0) > 0 and original is not None:  # judged against the image as given
+    if target.detail > 0 and original is not None:  # judged against the image as given, unsharpened
         from .target import Target
 
         target = Target.from_grey(original, job.size, name, target.contrast, fit=target.fit)
