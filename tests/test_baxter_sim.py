@@ -150,7 +150,9 @@ def test_the_classic_planner_is_drawn_by_the_simulated_arm_with_its_pen_lifts(tm
     j = read_csv(res.out / "joints.csv")
     travel = j["phase"] == PHASES.index("travel")
     lift = yaml.safe_load(PROFILE.read_text())["backend"]["params"]["pen_lift"]
-    assert travel.any() and j["tip_height"][travel].min() > 0.9 * lift
+    # across a hop the pen is a lift in front of the plan's plane; the simulated surface is press_depth
+    # nearer and the tip lags the hop's rounded corners by up to ~0.5 mm
+    assert travel.any() and j["tip_height"][travel].min() > 0.8 * lift
     tr = read_csv(res.out / "trajectory.csv")
     assert np.count_nonzero(np.diff(np.r_[0, tr["pen"].astype(int)]) == 1) == n
     assert s["warnings"] == [] and s["pen_on_board_share"] > 0.97

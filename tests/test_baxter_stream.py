@@ -81,8 +81,8 @@ def test_pen_tip_tracks_the_planned_path_within_a_millimetre(pipe, streamed):
 
 
 def test_a_plan_that_lifts_the_pen_is_drawn_stroke_by_stroke(pipe):
-    """Three strokes: after each the pen goes straight off the board by pen_lift, travels at
-    that height along the plan's pen-up path and comes straight down onto the next one."""
+    """Three strokes: between two the pen hops, straight off the board, across pen_lift in
+    front of it and straight down onto the next one, without stopping in the air."""
     t, xy = lissajous(6.0)
     pen = np.ones(len(t), bool)
     pen[150:200] = pen[380:430] = False  # two pen-up travels
@@ -95,6 +95,20 @@ def test_a_plan_that_lifts_the_pen_is_drawn_stroke_by_stroke(pipe):
     P, _ = pipe.arm.fk_many(res.q[res.phase_mask("travel")])
     _, height = motion.board.canvas(P)
     assert height.min() > 0.95 * pipe.p.pen_lift  # nowhere near the board between strokes
+    segs = motion.segments
+    hops = [segs[i : i + 3] for i in range(len(segs) - 2) if [s.phase for s in segs[i : i + 3]] == ["pen_up", "travel", "pen_down"]]
+    assert len(hops) == 2
+    for hop in hops:
+        # one motion from stroke to stroke: at rest only at its ends, on the board
+        qd = np.vstack([hop[0].qd, hop[1].qd[1:], hop[2].qd[1:]])
+        speed = np.linalg.norm(qd, axis=1)
+        assert speed[0] == speed[-1] == 0.0 and (speed[1:-1] > 0.0).all()
+        # the pen leaves and meets the board along its normal: within 2 mm of it, < 0.1 mm sideways
+        for seg, end in ((hop[0], 0), (hop[2], -1)):
+            P, _ = pipe.arm.fk_many(seg.q)
+            cxy, h = motion.board.canvas(P)
+            near = h < 2e-3
+            assert near.sum() > 2 and np.abs(cxy[near] - cxy[end]).max() < 1e-4
     ev = pipe.evaluate(res, motion, t, xy)
     assert ev["tracking_max_mm"] < 1.0 and ev["pen_height_max_mm"] < 1.0
     # the executed path: the strokes with the pen on the board, the lifts and travel between

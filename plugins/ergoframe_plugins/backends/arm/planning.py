@@ -3,9 +3,9 @@
 IK along the drawing and the pen's straight moves to and from the board, joint-space moves
 from and back to the start posture, the reachability checks that name what to change, and
 each segment timed by :func:`~.timing.parametrize`. A plan that lifts the pen (``pen_down``)
-is drawn stroke by stroke: after each stroke the pen goes straight off the board by
-``pen_lift``, travels at that height along the plan's own pen-up path, and comes straight
-down onto the next stroke.
+is drawn stroke by stroke: between two strokes the pen makes one hop (:func:`hop_path`),
+straight off the board, across to the next stroke ``pen_lift`` in front of it, and straight
+down, its corners rounded so the arm stops only on the board.
 """
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from .board import Board
 from .kinematics import ArmModel, IKFailure
 from .timing import Limits, Segment, parametrize
 
-__all__ = ["PHASES", "Motion", "plan_motion", "pen_lift_segment", "pen_runs", "smooth_path", "smooth_runs"]
+__all__ = ["PHASES", "Hop", "Motion", "hop_path", "plan_motion", "pen_lift_segment", "pen_runs", "smooth_path",
+           "smooth_runs", "time_pieces"]
 
 # Indices are what joints.csv and the transports carry: new phases go at the end.
 PHASES = ("approach", "pen_down", "draw", "pen_up", "return", "stop", "lift", "travel")
@@ -137,6 +138,98 @@ def _check_jumps(Q: np.ndarray, xy: np.ndarray | None, t: np.ndarray | None, nam
                             "shrink the canvas so the drawing stays away from the edge of the workspace")
 
 
+def hop_path(a, b, lift: float, step: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """A pen lift from canvas point ``a`` to ``b``: straight up, across ``lift`` in front of the
+    board, straight down, the corners quarter circles of radius r = min(lift, |ab|/2), sampled
+    every ``step`` m or less of its length. The pen leaves and meets the board along its
+    normal (at height z the arc has moved z²/2r sideways: 0.1 mm at 1.5 mm off a 1 cm lift).
+    Returns the canvas points, their heights, and the last sample of the way up and the first
+    of the way down (the ends of the straight part across)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = float(np.hypot(*(b - a)))
+    u = (b - a) / d if d > 1e-12 else np.array([1.0, 0.0])
+    r = min(lift, 0.5 * d)
+    rise, arc = lift - r, 0.5 * np.pi * r  # the straight part up, a corner
+    half = rise + arc + 0.5 * (d - 2 * r)
+    n = max(3, int(np.ceil(2 * half / step)) + 1)
+    sigma = np.linspace(0.0, 2 * half, n)
+
+    def up(x):  # sideways and height at arc length x ≤ half along the way up
+        th = np.clip((x - rise) / max(r, 1e-12), 0.0, 0.5 * np.pi)
+        side = np.where(x <= rise, 0.0, np.where(x <= rise + arc, r * (1 - np.cos(th)), r + (x - rise - arc)))
+        z = np.where(x <= rise, x, np.where(x <= rise + arc, rise + r * np.sin(th), lift))
+        return side, z
+
+    first = sigma <= half
+    side, z = np.empty(n), np.empty(n)
+    side[first], z[first] = up(sigma[first])
+    s2, z2 = up(2 * half - sigma[~first])
+    side[~first], z[~first] = d - s2, z2
+    k_up = int(np.searchsorted(sigma, rise + arc + 1e-12)) - 1
+    k_down = int(np.searchsorted(sigma, 2 * half - rise - arc - 1e-12))
+    return a + side[:, None] * u, z, max(k_up, 0), min(max(k_down, k_up), n - 1)
+
+
+@dataclass
+class Hop:
+    """A pen lift's joint path (samples every ``h`` of path parameter), timed as one motion:
+    ``rate`` caps ds/dt per sample (slower near the board), ``k_up``/``k_down`` end
+    the way up and start the way down; the plan times at the stroke ends."""
+
+    Q: np.ndarray
+    h: float
+    rate: np.ndarray
+    k_up: int
+    k_down: int
+    t_up: float
+    t_down: float
+
+    def timed(self, limits: Limits, dt: float) -> list[Segment]:
+        """Its pen_up, travel and pen_down phases, sharing their ends: at rest only at the
+        hop's two ends, on the board."""
+        whole = parametrize(self.Q, self.h, limits, dt, "travel", max_rate=self.rate)
+        s1, s2 = self.k_up * self.h, self.k_down * self.h
+        last = len(whole) - 1
+        k1 = min(int(np.searchsorted(whole.s, s1 - 1e-9)), last)
+        k2 = min(max(int(np.searchsorted(whole.s, s2 - 1e-9)), k1), last)
+        out = []
+        for phase, i, j in (("pen_up", 0, k1), ("travel", k1, k2), ("pen_down", k2, last)):
+            s = whole.s[i : j + 1]
+            if phase == "travel":  # plan time runs on across, from one stroke's end to the next's start
+                s = self.t_up + (self.t_down - self.t_up) * np.clip((s - s1) / max(s2 - s1, 1e-12), 0.0, 1.0)
+            else:
+                s = np.full(len(s), self.t_up if phase == "pen_up" else self.t_down)
+            out.append(Segment(phase, whole.q[i : j + 1], whole.qd[i : j + 1], whole.qdd[i : j + 1], s,
+                               sigma_min=whole.sigma_min, law=whole.law))
+        return out
+
+
+def solve_hop(arm: ArmModel, board: Board, a_xy, b_xy, t_up: float, t_down: float, q0, *, lift: float,
+              approach_speed: float, speed: float, h: float, max_joint_step: float) -> Hop:
+    """IK along the hop from the stroke ending at ``a_xy`` (the arm there in posture ``q0``) to
+    the one starting at ``b_xy``: at ``speed``, and at ``approach_speed`` within half the lift of
+    the board."""
+    speed = max(speed, approach_speed)
+    xy, z, k_up, k_down = hop_path(a_xy, b_xy, lift, speed * h)
+    try:
+        Q = arm.solve_path(board.points(xy, z), board.axis, q0, continue_from=True)
+    except IKFailure as exc:
+        i = exc.index
+        raise _explain_ikfailure(exc, f"the pen lift at canvas ({xy[i, 0]:.3f}, {xy[i, 1]:.3f}) m, "
+                                      f"{z[i] * 1e3:.0f} mm off the board", board) from None
+    Q[0] = q0
+    _check_jumps(Q, None, None, arm.joint_names, max_joint_step, "the pen lift")
+    rate = np.where(z < 0.5 * lift, approach_speed / speed, 1.0)  # approach_speed near the board
+    return Hop(Q, h, rate, k_up, k_down, float(t_up), float(t_down))
+
+
+def plan_pace(t: np.ndarray, xy: np.ndarray, a: int, b: int) -> float:
+    """The plan's mean speed over samples [a, b]: what the pen's pace across a lift follows."""
+    if b <= a:
+        return 0.0
+    return float(np.hypot(*np.diff(xy[a : b + 1], axis=0).T).sum() / max(t[b] - t[a], 1e-12))
+
+
 def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: np.ndarray, *,
                 start: np.ndarray, dt: float, pen_lift: float, approach_speed: float,
                 max_joint_step: float, pen_down: np.ndarray | None = None) -> Motion:
@@ -175,8 +268,8 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
         _check_jumps(Q, None, None, names, max_joint_step, what)
         return Q, step
 
-    # (phase, joint path, its path-parameter step, plan time of its samples or None)
-    pieces: list[tuple[str, np.ndarray, float, np.ndarray | float | None]] = []
+    # (phase, joint path, its path-parameter step, plan time of its samples or None), or a Hop
+    pieces: list = []
     a, b = runs[0]
     Q_draw = draw_ik(a, b, start, first=True)
     # The first pen-down move is solved upward from the drawing's first posture and reversed,
@@ -187,36 +280,38 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
     _check_clearance(arm, board, Q_app, "approach from the start posture", pen_lift)
     pieces += [("approach", Q_app, h_app, None), ("pen_down", Q_down, h_down, t[a]), ("draw", Q_draw, h, t[a])]
     for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
-        Q_up, h_up = line(b0 - 1, 0.0, pen_lift, pieces[-1][1][-1], "pen lift")
-        # The travel follows the plan's pen-up path, pen_lift in front of the board.
-        try:
-            Q_tr = arm.solve_path(board.points(xy[b0 - 1 : a1 + 1], pen_lift), board.axis, Q_up[-1],
-                                  continue_from=True)
-        except IKFailure as exc:
-            i = b0 - 1 + exc.index
-            raise _explain_ikfailure(exc, f"the pen-up travel at canvas ({xy[i, 0]:.3f}, {xy[i, 1]:.3f}) m "
-                                          f"(t = {t[i]:.2f} s), {pen_lift * 1e3:.0f} mm off the board", board) from None
-        Q_tr[0] = Q_up[-1]
-        _check_jumps(Q_tr, xy[b0 - 1 : a1 + 1], t[b0 - 1 : a1 + 1], names, max_joint_step, "the pen-up travel")
-        Q_dn, h_dn = line(a1, pen_lift, 0.0, Q_tr[-1], "pen-down move")
-        pieces += [("pen_up", Q_up, h_up, t[b0 - 1]), ("travel", Q_tr, h, t[b0 - 1]),
-                   ("pen_down", Q_dn, h_dn, t[a1]), ("draw", draw_ik(a1, b1, Q_dn[-1], first=False), h, t[a1])]
+        hop = solve_hop(arm, board, xy[b0 - 1], xy[a1], t[b0 - 1], t[a1], pieces[-1][1][-1], lift=pen_lift,
+                        approach_speed=approach_speed, speed=plan_pace(t, xy, b0 - 1, a1), h=h,
+                        max_joint_step=max_joint_step)
+        pieces += [hop, ("draw", draw_ik(a1, b1, hop.Q[-1], first=False), h, t[a1])]
     b = runs[-1][1]
     Q_up, h_up = line(b - 1, 0.0, pen_lift, pieces[-1][1][-1], "pen lift")
     Q_ret, h_ret = _joint_move(Q_up[-1], start, limits, h)
     _check_clearance(arm, board, Q_ret, "return to the start posture", pen_lift)
     pieces += [("pen_up", Q_up, h_up, t[b - 1]), ("return", Q_ret, h_ret, None)]
 
-    segs = []
-    for phase, Q, step, at in pieces:
+    segs = time_pieces(pieces, limits, dt)
+    return Motion(segs, dt, board, limits, _motion_info(segs, t, runs, dt, limits, names))
+
+
+def time_pieces(pieces, limits: Limits, dt: float) -> list[Segment]:
+    """Each piece timed at rest at both ends: a (phase, joint path, path step, plan time)
+    tuple as one segment (s is plan time along a draw or travel), a :class:`Hop` as its three."""
+    segs: list[Segment] = []
+    for piece in pieces:
+        if isinstance(piece, Hop):
+            segs += piece.timed(limits, dt)
+            continue
+        phase, Q, step, at = piece
         seg = parametrize(Q, step, limits, dt, phase)
-        if phase in ("draw", "travel"):  # s is plan time along the path
+        if phase in ("draw", "travel"):
             seg.s = seg.s + at
         elif at is not None:  # a straight move on or off the board happens at one plan time
             seg.s = np.full(len(seg), float(at))
-        seg.pen_down = phase == "draw"
         segs.append(seg)
-    return Motion(segs, dt, board, limits, _motion_info(segs, t, runs, dt, limits, names))
+    for seg in segs:
+        seg.pen_down = seg.phase == "draw"
+    return segs
 
 
 def _motion_info(segs: list[Segment], t: np.ndarray, runs, dt: float, limits: Limits, names) -> dict:

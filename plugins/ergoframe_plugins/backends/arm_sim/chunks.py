@@ -3,10 +3,11 @@
 With camera feedback the controller hands over the plan one replan period at a time, so the
 whole motion cannot be solved before anything moves, as :func:`~..arm.planning.plan_motion`
 does. :class:`ChunkPlanner` solves each new piece of the plan the same way (the same IK,
-warm-started from where the arm is, the same jump and clearance checks, the same pen lifts
-and pen-up travel, the same time law) and ends every piece at rest where its last sample
-is: on the board with the pen down, or ``pen_lift`` in front of it during a travel. The next
-piece starts from that rest. The last piece (``final``) lifts the pen and returns to the
+warm-started from where the arm is, the same jump and clearance checks, the same hops between
+strokes, the same time law) and ends every piece at rest where its last sample is: on the
+board with the pen down, or ``pen_lift`` in front of it when the next stroke starts in a later
+piece (the pen then travels there along the plan's pen-up path and comes straight down). The
+next piece starts from that rest. The last piece (``final``) lifts the pen and returns to the
 start posture. Every piece is solved completely before any of it moves.
 """
 from __future__ import annotations
@@ -19,8 +20,8 @@ from ..arm.board import Board
 from ..arm.kinematics import IKFailure
 from ..arm.pipeline import ArmPipeline
 from ..arm.planning import (Motion, _check_clearance, _check_jumps, _explain_ikfailure, _joint_move, _line,
-                               _motion_info, pen_runs, smooth_runs)
-from ..arm.timing import Segment, parametrize
+                               _motion_info, pen_runs, plan_pace, smooth_runs, solve_hop, time_pieces)
+from ..arm.timing import Segment
 
 __all__ = ["ChunkPlanner"]
 
@@ -90,7 +91,16 @@ class ChunkPlanner:
                     pieces.append(("draw", Q, self.h, t[self.cur]))
                     self._rest(Q[-1], e - 1, True)
                     i = e
-                elif self.down:  # the pen lifts at the last sample drawn
+                elif self.down and _run_end(~down, i, upto) < upto:  # a hop to the next stroke, here
+                    e = _run_end(~down, i, upto)
+                    hop = solve_hop(self.arm, self.board, xs[self.cur], xs[e], t[self.cur], t[e], self.q,
+                                    lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
+                                    speed=plan_pace(t, xs, self.cur, e), h=self.h,
+                                    max_joint_step=self.p.max_joint_step)
+                    pieces.append(hop)
+                    self._rest(hop.Q[-1], e, True)
+                    i = e
+                elif self.down:  # the next stroke is in a later piece: the pen lifts and waits there
                     Q, step = self._line_at(xs, self.cur, 0.0, self.p.pen_lift, "pen lift")
                     pieces.append(("pen_up", Q, step, t[self.cur]))
                     self._rest(Q[-1], self.cur, False)
@@ -120,7 +130,7 @@ class ChunkPlanner:
             self._rest(self.start, self.cur, False)
         if not pieces:
             return None
-        segs = [self._timed(*piece) for piece in pieces]
+        segs = time_pieces(pieces, self.limits, self.pipe.dt)
         _hold(segs[-1], max(3, int(round(self.p.lookahead / self.pipe.dt)) + 2))
         self.segments += segs
         return Motion(segs, self.pipe.dt, self.board, self.limits, {})
@@ -194,15 +204,6 @@ class ChunkPlanner:
 
     def _rest(self, q, at: int, down: bool) -> None:
         self.q, self.cur, self.down = np.asarray(q, float).copy(), int(at), bool(down)
-
-    def _timed(self, phase: str, Q: np.ndarray, step: float, at) -> Segment:
-        seg = parametrize(Q, step, self.limits, self.pipe.dt, phase)
-        if phase in ("draw", "travel"):  # s is plan time along the path
-            seg.s = seg.s + at
-        elif at is not None:  # a straight move on or off the board happens at one plan time
-            seg.s = np.full(len(seg), float(at))
-        seg.pen_down = phase == "draw"
-        return seg
 
 
 def _hold(seg: Segment, ticks: int) -> None:
