@@ -4,15 +4,17 @@
 # the board. Writes ink.png, camera.png (and animation.gif with frames: N) besides the
 # usual run files. Every parameter is described in ArmSimParams (arm_sim/params.py).
 #
-# The drawing is about the size of the other arm profiles' (docs/arms.md, Speed): 200 s of
-# planned drawing on a 25 × 30 cm portrait-shaped sheet with a 0.5 mm fineliner, K = 80 so the
-# eyes, nose and mouth get coefficients of their own, the image sharpened (draw.detail:
-# 2) so they stand out. A pen with inertia (double integrator, turn radius v²/a ≈ 13 mm)
-# draws smooth strokes the arm can follow. The arm's limits and the ink model's ~320 pen lifts
-# (1 cm at 10 cm/s, as on the other arms: the simulated board is exactly where the plan puts
-# it) make it ~640 s of simulated drawing, ~26 s for the whole command on two cores.
+# The drawing is about the size of the other arm profiles' (docs/arms.md, Speed): 240 s of
+# planned drawing on a 25 × 30 cm portrait-shaped sheet with a 1.5 mm felt-tip marker (the ~30 m
+# of line an arm draws in that time covers a busy photo's tones only with a wide line:
+# docs/photos.md, baxter_sim), K = 80 so the eyes, nose and mouth get coefficients of their own,
+# the image sharpened (draw.detail: 2) so they stand out. A pen with inertia (double integrator,
+# turn radius v²/a ≈ 13 mm) draws smooth strokes the arm can follow. The arm's limits and the ink
+# model's ~370 pen lifts (hops 1 cm off the board, at 10 cm/s near it: the simulated board is
+# exactly where the plan puts it) make it ~570 s of simulated drawing, ~25 s for the whole
+# command on two cores.
 name: baxter_sim
-description: Rethink Baxter in a PyBullet simulation drawing with a fineliner on a board (ink.png, camera.png).
+description: Rethink Baxter in a PyBullet simulation drawing with a felt-tip marker on a board (ink.png, camera.png).
 backend:
   name: arm_sim
   params:
@@ -53,12 +55,13 @@ backend:
     # the camera (beside the right arm) is also what --feedback camera replans from
     camera: {eye: [0.05, -1.15, 0.62], target: [0.74, -0.66, 0.25], fov: 38, width: 640, height: 480}  # beside the right arm
 canvas: {width: 0.25, height: 0.3}
-pen: {width: 0.0005, speed: 0.2, lift_seconds: 0.5}   # 0.5 mm fineliner at 0.2 m/s
-# lift_seconds: a lift, up and down again, as the timing makes it (measured ≈ 0.25 s each way)
+pen: {width: 0.0015, speed: 0.2, lift_seconds: 0.5}   # 1.5 mm felt-tip marker at 0.2 m/s
+# lift_seconds: what a hop takes beyond drawing its gap at pen speed, as the timing makes it
+# (measured 0.4 s over a 2 cm gap, 0.5 s over 4–8 cm)
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 200
+  duration: 240
   dt: 0.01
   coefficients: 80
   sample: portrait

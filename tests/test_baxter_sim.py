@@ -15,6 +15,7 @@ import yaml
 from ergoframe.basis import Basis
 from ergoframe.draw import draw
 from ergoframe.errors import PlanningError, PluginError, ProfileError, UsageError
+from ergoframe.render import drawing_width_px
 from ergoframe.run import read_csv
 from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
 import dataclasses
@@ -91,7 +92,7 @@ def test_the_ink_is_where_the_simulated_tip_was(run):
     ink = cv2.imread(str(res.out / "ink.png"), cv2.IMREAD_GRAYSCALE)
     tr = read_csv(res.out / "trajectory.csv")
     H, W = ink.shape
-    assert W == round(2 * SIZE[0] / s["pen_width"])  # drawing.png's resolution
+    assert W == drawing_width_px(SIZE, s["pen_width"])  # drawing.png's resolution
     # Distance of every inked pixel to the simulated path while drawing.
     path = np.full((H, W), 255, np.uint8)
     pts = np.stack([tr["x"] * W / SIZE[0], H - tr["y"] * W / SIZE[0]], 1)
@@ -102,7 +103,8 @@ def test_the_ink_is_where_the_simulated_tip_was(run):
     dist = cv2.distanceTransform((path > 0).astype(np.uint8), cv2.DIST_L2, 3)
     inked = ink < 128
     assert inked.mean() > 0.5 * s["ink_coverage"] > 0  # about what path length × pen width covers
-    assert np.percentile(dist[inked], 99.5) < 3.0  # within the pen's half-width (+ the tip's touch-down dot)
+    half = 0.5 * s["pen_width"] * W / SIZE[0]  # the pen's half-width, pixels
+    assert np.percentile(dist[inked], 99.5) < half + 2.0  # within it (+ the tip's touch-down dot)
     # ...and the path is inked along its length (the pen stayed on the board).
     on_path = path == 0
     assert (ink[on_path] < 128).mean() > 0.97
