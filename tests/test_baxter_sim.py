@@ -341,7 +341,8 @@ def _face_likeness(run: Path, n: int = 128, sigma: float = 1.0) -> float:
 def test_the_default_command_draws_a_face(tmp_path, run_cli, check_run):
     """`ergoframe draw --robot baxter_sim`, nothing else: the portrait in simulated ink, with the
     face's features. The former default (180 s, 1.5 mm marker, a head of hair with no face)
-    scored 0.51 on the face likeness; this one 0.78 (the canvas default: 0.74)."""
+    scored 0.51 on the face likeness; this one (1.5 mm marker, 240 s) 0.80 (the canvas default's
+    drawing.png: 0.95)."""
     out = tmp_path / "run"
     code, stdout, err = run_cli("draw", "--robot", "baxter_sim", "--quiet", "--out", out)
     assert code == 0, err
