@@ -17,7 +17,7 @@ import yaml
 from ergoframe.draw import draw
 from ergoframe.run import read_csv
 from ergoframe_plugins.backends.arm import BaxterParams, BaxterPipeline
-from ergoframe_plugins.backends.arm.planning import PHASES
+from ergoframe_plugins.backends.arm.planning import PHASES, hop_path, solve_hop
 from ergoframe_plugins.backends.arm.stream import StopRequest
 from ergoframe_plugins.transports.udp import UdpTransport
 
@@ -115,6 +115,46 @@ def test_a_plan_that_lifts_the_pen_is_drawn_stroke_by_stroke(pipe):
     runs = np.count_nonzero(np.diff(np.r_[0, ev["pen"].astype(int)]) == 1)
     assert runs == 3 and (ev["height"][~ev["pen"]] > -1e-3).all()
     assert np.diff(ev["t"]).max() == pytest.approx(pipe.dt)  # no gap: every tick of the span
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.003, 0.02, 0.1])
+def test_a_hop_of_any_gap_goes_straight_up_across_and_down(pipe, gap):
+    """The hop's path for a gap of nothing (straight up and back), shorter than two lifts
+    (corners of half the gap) and longer; then timed for the arm: at rest only at its ends."""
+    lift, step = pipe.p.pen_lift, 0.002
+    a, b = np.array([0.1, 0.12]), np.array([0.1 + gap, 0.12])
+    xy, z, k_up, k_down = hop_path(a, b, lift, step)
+    np.testing.assert_allclose([xy[0], xy[-1]], [a, b], atol=1e-12)
+    assert z[0] == pytest.approx(0.0, abs=1e-12) and z[-1] == pytest.approx(0.0, abs=1e-12)
+    # samples at most a step apart, so the top of a hop straight up and back may fall between two
+    assert z.min() >= -1e-12 and lift - step < z.max() <= lift + 1e-12
+    assert (np.hypot(*np.diff(xy, axis=0).T) ** 2 + np.diff(z) ** 2).max() <= step ** 2 + 1e-12
+    assert (np.diff(xy[:, 0]) >= -1e-12).all()  # never back
+    assert 0 < k_up <= k_down < len(z) - 1 and (z[k_up : k_down + 1] > lift - step).all()
+    np.testing.assert_allclose(z[k_up + 1 : k_down], lift)  # across at the lift
+    near = z < 2e-3
+    assert np.abs(xy[near] - np.where((np.arange(len(z)) < len(z) // 2)[near, None], a, b)).max() < 2.5e-4
+    hop = solve_hop(pipe.arm, motion_board(pipe), a, b, 1.0, 2.0, start_on_board(pipe, a), lift=lift,
+                    approach_speed=pipe.p.approach_speed, speed=0.2, h=0.01, max_joint_step=pipe.p.max_joint_step)
+    segs = hop.timed(pipe.limits, pipe.dt)
+    assert [s.phase for s in segs] == ["pen_up", "travel", "pen_down"]
+    qd = np.vstack([segs[0].qd, segs[1].qd[1:], segs[2].qd[1:]])
+    speed = np.linalg.norm(qd, axis=1)
+    assert speed[0] == speed[-1] == 0.0 and (speed[1:-1] > 0.0).all()
+    P, _ = pipe.arm.fk_many(segs[-1].q[-1:])
+    cxy, height = motion_board(pipe).canvas(P)
+    np.testing.assert_allclose(cxy[0], b, atol=1e-4)  # down on the next stroke's start
+    assert abs(height[0]) < 1e-4
+    assert segs[0].s[0] == 1.0 and segs[-1].s[-1] == 2.0  # plan time: one stroke's end, the next's start
+
+
+def motion_board(pipe):
+    return pipe.board(SIZE)
+
+
+def start_on_board(pipe, xy):
+    board = motion_board(pipe)
+    return pipe.arm.solve_path(board.points(np.atleast_2d(xy)), board.axis, pipe.start, seeds=[pipe.start])[0]
 
 
 def test_a_slow_path_keeps_its_canvas_timing(pipe):
