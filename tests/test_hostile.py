@@ -53,8 +53,15 @@ def cli(*args, cwd: Path, timeout: float = 30, fsize: int | None = None) -> tupl
 
 
 def started(*args, cwd: Path) -> subprocess.Popen:
+    """The CLI started as from a terminal: a hangup at its default (a suite run under nohup
+    would hand it on ignored, and ergoframe rightly keeps ignoring it then)."""
+    limits = _limits()
+
+    def apply():
+        limits()
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
     return subprocess.Popen(_command(*args), cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=_limits())
+                            text=True, preexec_fn=apply)
 
 
 def one_line(err: str, *words: str) -> str:
