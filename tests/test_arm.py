@@ -151,6 +151,9 @@ def _hostile(tmp_path, edit):
 @pytest.mark.parametrize("edit, field, words", [
     (lambda p: p.update(tip_frame="panda_hand_tpc"), "tip_frame", "no link 'panda_hand_tpc'"),
     (lambda p: p.update(base_frame="floor"), "base_frame", "no link 'floor'"),
+    # was a KeyError traceback: the posture's check asked for the chain of a frame that had failed
+    (lambda p: p.update(base_frame="floor", start_posture=[0.0, -0.8, 0.0, -2.4, 0.0, 1.6, 0.8]), "base_frame",
+     "no link 'floor'"),
     (lambda p: p.update(joints=p["joints"][:6] + ["panda_joint8"]), "joints", "no joint 'panda_joint8'"),
     (lambda p: p.update(joints=p["joints"][:4]), "joints", "5 to 7 moving joints"),
     (lambda p: p.update(joints=list(reversed(p["joints"]))), "joints", "from the base to the tip"),
@@ -250,3 +253,25 @@ def test_the_camera_observer_works_on_another_arm(tmp_path):
     ref = cv2.resize(ink, seen.shape[::-1], interpolation=cv2.INTER_AREA)
     a, b = (cv2.GaussianBlur(x.astype(np.float32), (0, 0), 1.0) for x in (seen, ref))
     assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.9
+
+
+_CONCURRENT_IMPORT = """
+import threading, time
+from concurrent.futures import ThreadPoolExecutor
+from ergoframe.errors import PluginError
+from ergoframe_plugins.backends.arm.dependencies import require
+def one(i):
+    time.sleep(0.03 * i)  # the others ask while the first is still importing
+    return hasattr(require("pinocchio", "Pinocchio", "pin", PluginError), "buildModelFromUrdf")
+with ThreadPoolExecutor(8) as ex:
+    print(sum(ex.map(one, range(8))))
+"""
+
+
+def test_threads_that_ask_for_pinocchio_while_it_imports_get_all_of_it():
+    """A fresh interpreter, eight threads asking one after another (as a sweep's threads load arm
+    profiles): was 'Pinocchio cannot read baxter.urdf: partially initialized module ...' for
+    1–3 of the 8, since a module is in sys.modules from the moment its import starts."""
+    r = subprocess.run([sys.executable, "-c", _CONCURRENT_IMPORT], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["8"], r.stdout

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import threading
 from types import ModuleType
 
 from ergoframe.errors import ErgoframeError
@@ -14,17 +15,26 @@ from ergoframe.errors import ErgoframeError
 __all__ = ["require"]
 
 
+_imported: dict[tuple[str, tuple[str, ...]], ModuleType] = {}  # finished imports only
+_lock = threading.RLock()  # re-entrant: an import may ask for another
+
+
 def require(module: str, name: str, pip: str, error: type[ErgoframeError], *,
             needed_by: str = "the arm backend", submodules: tuple[str, ...] = ()) -> ModuleType:
     """``import module`` (and ``module.<sub>`` for each of ``submodules``); if that fails,
-    ``error("<needed_by> needs <name> (pip install <pip>): <reason>")``."""
-    mod = sys.modules.get(module)  # imported already: the timing asks once per segment
-    if mod is not None and all(sys.modules.get(f"{module}.{sub}") is not None for sub in submodules):
+    ``error("<needed_by> needs <name> (pip install <pip>): <reason>")``. Thread-safe: a module
+    is in sys.modules from the moment its import starts, so a second thread must not take it
+    from there (Pinocchio, half imported, has no buildModelFromUrdf yet)."""
+    key = (module, submodules)
+    mod = _imported.get(key)  # the timing asks once per segment
+    if mod is not None and sys.modules.get(module) is mod:  # (still the one imported: unless taken out)
         return mod
-    try:
-        mod = importlib.import_module(module)
-        for sub in submodules:
-            importlib.import_module(f"{module}.{sub}")
-    except ImportError as exc:
-        raise error(f"{needed_by} needs {name} (pip install {pip}): {exc}") from None
+    with _lock:
+        try:
+            mod = importlib.import_module(module)
+            for sub in submodules:
+                importlib.import_module(f"{module}.{sub}")
+        except ImportError as exc:
+            raise error(f"{needed_by} needs {name} (pip install {pip}): {exc}") from None
+        _imported[key] = mod
     return mod

@@ -65,8 +65,10 @@ class PenMount(BaseModel):
 
 
 def _n(info: ValidationInfo) -> list[str] | None:
-    """The moving joints, when they validated (None: that field already failed)."""
-    return info.data.get("joints")
+    """The moving joints, when their chain validated (None: the URDF, a frame or the joints
+    already failed, and that error is the one to report)."""
+    d = info.data
+    return d.get("joints") if all(k in d for k in ("urdf", "base_frame", "tip_frame", "joints")) else None
 
 
 class ArmParams(BaseModel):
