@@ -91,19 +91,20 @@ class ChunkPlanner:
                     pieces.append(("draw", Q, self.h, t[self.cur]))
                     self._rest(Q[-1], e - 1, True)
                     i = e
-                elif self.down and _run_end(~down, i, upto) < upto:  # a hop to the next stroke, here
+                elif self.down:
                     e = _run_end(~down, i, upto)
-                    hop = solve_hop(self.arm, self.board, xs[self.cur], xs[e], t[self.cur], t[e], self.q,
-                                    lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
-                                    speed=plan_pace(t, xs, self.cur, e), h=self.h,
-                                    max_joint_step=self.p.max_joint_step)
-                    pieces.append(hop)
-                    self._rest(hop.Q[-1], e, True)
-                    i = e
-                elif self.down:  # the next stroke is in a later piece: the pen lifts and waits there
-                    Q, step = self._line_at(xs, self.cur, 0.0, self.p.pen_lift, "pen lift")
-                    pieces.append(("pen_up", Q, step, t[self.cur]))
-                    self._rest(Q[-1], self.cur, False)
+                    if e < upto:  # the next stroke starts in this piece: one hop onto it
+                        hop = solve_hop(self.arm, self.board, xs[self.cur], xs[e], t[self.cur], t[e], self.q,
+                                        lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
+                                        speed=plan_pace(t, xs, self.cur, e), h=self.h,
+                                        max_joint_step=self.p.max_joint_step)
+                        pieces.append(hop)
+                        self._rest(hop.Q[-1], e, True)
+                        i = e
+                    else:  # in a later piece: the pen lifts and waits there
+                        Q, step = self._line_at(xs, self.cur, 0.0, self.p.pen_lift, "pen lift")
+                        pieces.append(("pen_up", Q, step, t[self.cur]))
+                        self._rest(Q[-1], self.cur, False)
                 else:  # travelling pen_lift in front of the board, along the plan's pen-up path
                     e = _run_end(~down, i, upto)
                     stop = min(e + 1, upto)  # through the next stroke's first sample, if it is here
