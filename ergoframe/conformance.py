@@ -392,12 +392,14 @@ except ErgoframeError as exc:
 """
 
 
-def _stop_mid_stream(robot: str, params: dict, delays=(2.5, 6.0, 12.0), timeout: float = 120.0) -> None:
+def _stop_mid_stream(robot: str, params: dict, delays=(4.0, 8.0, 14.0), timeout: float = 120.0) -> None:
     """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its run
     directory is being written (planning is over) and a moment has passed. The backend must
     stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing left
     behind. A signal that came before the stream began (SIGTERM's default: the child is
-    killed; the IK and timing of a loaded machine took longer) is tried again a little later."""
+    killed; the IK and timing of a loaded machine took longer) is tried again a little later.
+    The first try waits 4 s: at 2.5 s three of the five arm profiles were still planning, and
+    each retry cost a new child (~12 s a check instead of ~5)."""
     import json
     import signal
     import subprocess
