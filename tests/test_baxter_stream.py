@@ -134,8 +134,9 @@ def test_a_hop_of_any_gap_goes_straight_up_across_and_down(pipe, gap):
     np.testing.assert_allclose(z[k_up + 1 : k_down], lift)  # across at the lift
     near = z < 2e-3
     assert np.abs(xy[near] - np.where((np.arange(len(z)) < len(z) // 2)[near, None], a, b)).max() < 2.5e-4
-    hop = solve_hop(pipe.arm, motion_board(pipe), a, b, 1.0, 2.0, start_on_board(pipe, a), lift=lift,
-                    approach_speed=pipe.p.approach_speed, speed=0.2, h=0.01, max_joint_step=pipe.p.max_joint_step)
+    hop = solve_hop(pipe.arm, motion_board(pipe), np.array([1.0, 2.0]), np.array([a, b]), 0, 1,
+                    start_on_board(pipe, a), lift=lift, approach_speed=pipe.p.approach_speed, h=0.01,
+                    max_joint_step=pipe.p.max_joint_step)
     segs = hop.timed(pipe.limits, pipe.dt)
     assert [s.phase for s in segs] == ["pen_up", "travel", "pen_down"]
     qd = np.vstack([segs[0].qd, segs[1].qd[1:], segs[2].qd[1:]])

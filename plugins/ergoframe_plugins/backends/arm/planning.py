@@ -204,30 +204,24 @@ class Hop:
         return out
 
 
-def solve_hop(arm: ArmModel, board: Board, a_xy, b_xy, t_up: float, t_down: float, q0, *, lift: float,
-              approach_speed: float, speed: float, h: float, max_joint_step: float) -> Hop:
-    """IK along the hop from the stroke ending at ``a_xy`` (the arm there in posture ``q0``) to
-    the one starting at ``b_xy``: at ``speed``, and at ``approach_speed`` within half the lift of
-    the board."""
-    speed = max(speed, approach_speed)
-    xy, z, k_up, k_down = hop_path(a_xy, b_xy, lift, speed * h)
+def solve_hop(arm: ArmModel, board: Board, t: np.ndarray, xy: np.ndarray, a: int, b: int, q0, *, lift: float,
+              approach_speed: float, h: float, max_joint_step: float) -> Hop:
+    """IK along the hop from the stroke ending at plan sample ``a`` (the arm there in posture
+    ``q0``) to the one starting at ``b``: at the plan's own pace between them, and at
+    ``approach_speed`` (or slower) within half the lift of the board."""
+    pace = float(np.hypot(*np.diff(xy[a : b + 1], axis=0).T).sum() / max(t[b] - t[a], 1e-12)) if b > a else 0.0
+    speed = max(pace, approach_speed)
+    path, z, k_up, k_down = hop_path(xy[a], xy[b], lift, speed * h)
     try:
-        Q = arm.solve_path(board.points(xy, z), board.axis, q0, continue_from=True)
+        Q = arm.solve_path(board.points(path, z), board.axis, q0, continue_from=True)
     except IKFailure as exc:
         i = exc.index
-        raise _explain_ikfailure(exc, f"the pen lift at canvas ({xy[i, 0]:.3f}, {xy[i, 1]:.3f}) m, "
+        raise _explain_ikfailure(exc, f"the pen lift at canvas ({path[i, 0]:.3f}, {path[i, 1]:.3f}) m, "
                                       f"{z[i] * 1e3:.0f} mm off the board", board) from None
     Q[0] = q0
     _check_jumps(Q, None, None, arm.joint_names, max_joint_step, "the pen lift")
     rate = np.where(z < 0.5 * lift, approach_speed / speed, 1.0)  # approach_speed near the board
-    return Hop(Q, h, rate, k_up, k_down, float(t_up), float(t_down))
-
-
-def plan_pace(t: np.ndarray, xy: np.ndarray, a: int, b: int) -> float:
-    """The plan's mean speed over samples [a, b]: what the pen's pace across a lift follows."""
-    if b <= a:
-        return 0.0
-    return float(np.hypot(*np.diff(xy[a : b + 1], axis=0).T).sum() / max(t[b] - t[a], 1e-12))
+    return Hop(Q, h, rate, k_up, k_down, float(t[a]), float(t[b]))
 
 
 def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: np.ndarray, *,
@@ -280,9 +274,8 @@ def plan_motion(arm: ArmModel, board: Board, limits: Limits, t: np.ndarray, xy: 
     _check_clearance(arm, board, Q_app, "approach from the start posture", pen_lift)
     pieces += [("approach", Q_app, h_app, None), ("pen_down", Q_down, h_down, t[a]), ("draw", Q_draw, h, t[a])]
     for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
-        hop = solve_hop(arm, board, xy[b0 - 1], xy[a1], t[b0 - 1], t[a1], pieces[-1][1][-1], lift=pen_lift,
-                        approach_speed=approach_speed, speed=plan_pace(t, xy, b0 - 1, a1), h=h,
-                        max_joint_step=max_joint_step)
+        hop = solve_hop(arm, board, t, xy, b0 - 1, a1, pieces[-1][1][-1], lift=pen_lift,
+                        approach_speed=approach_speed, h=h, max_joint_step=max_joint_step)
         pieces += [hop, ("draw", draw_ik(a1, b1, hop.Q[-1], first=False), h, t[a1])]
     b = runs[-1][1]
     Q_up, h_up = line(b - 1, 0.0, pen_lift, pieces[-1][1][-1], "pen lift")

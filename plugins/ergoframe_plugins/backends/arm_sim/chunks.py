@@ -20,7 +20,7 @@ from ..arm.board import Board
 from ..arm.kinematics import IKFailure
 from ..arm.pipeline import ArmPipeline
 from ..arm.planning import (Motion, _check_clearance, _check_jumps, _explain_ikfailure, _joint_move, _line,
-                               _motion_info, pen_runs, plan_pace, smooth_runs, solve_hop, time_pieces)
+                               _motion_info, pen_runs, smooth_runs, solve_hop, time_pieces)
 from ..arm.timing import Segment
 
 __all__ = ["ChunkPlanner"]
@@ -94,9 +94,8 @@ class ChunkPlanner:
                 elif self.down:
                     e = _run_end(~down, i, upto)
                     if e < upto:  # the next stroke starts in this piece: one hop onto it
-                        hop = solve_hop(self.arm, self.board, xs[self.cur], xs[e], t[self.cur], t[e], self.q,
-                                        lift=self.p.pen_lift, approach_speed=self.p.approach_speed,
-                                        speed=plan_pace(t, xs, self.cur, e), h=self.h,
+                        hop = solve_hop(self.arm, self.board, t, xs, self.cur, e, self.q, lift=self.p.pen_lift,
+                                        approach_speed=self.p.approach_speed, h=self.h,
                                         max_joint_step=self.p.max_joint_step)
                         pieces.append(hop)
                         self._rest(hop.Q[-1], e, True)
