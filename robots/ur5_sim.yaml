@@ -32,15 +32,19 @@ backend:
     board_margin: 0.03
     camera: {fov: 40, width: 640, height: 480}  # placed from the board (in front, to the side, above)
 canvas: {width: 0.25, height: 0.3}
-pen: {width: 0.00035, speed: 0.2, lift_seconds: 0.6}   # a lift, up and down again, as the timing makes it (measured ≈ 0.3 s each way)
+pen: {width: 0.0015, speed: 0.2, lift_seconds: 0.6}   # a 1.5 mm marker, ~1/165 of the sheet's width
+# A line that wide lets the ~240 s of planned drawing cover a photo's tones, as on baxter_sim
+# (docs/photos.md, section 4, the arms); lift_seconds: a lift, up and down again, as the timing
+# makes it.
 draw:
   controller: cfec
   dynamics: double_integrator
-  duration: 300
+  duration: 240
   dt: 0.01
-  coefficients: 50
+  coefficients: 80
   sample: portrait
   contrast: auto
+  detail: 2                 # sharpen small dark features (eyes, glasses, a mouth): docs/photos.md, section 5
   seed: 0
 dynamics:
   double_integrator: {max_acceleration: 3.0}
