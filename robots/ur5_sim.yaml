@@ -34,8 +34,8 @@ backend:
 canvas: {width: 0.25, height: 0.3}
 pen: {width: 0.0015, speed: 0.2, lift_seconds: 0.6}   # a 1.5 mm marker, ~1/165 of the sheet's width
 # A line that wide lets the ~240 s of planned drawing cover a photo's tones, as on baxter_sim
-# (docs/photos.md, section 4, the arms); lift_seconds: a lift, up and down again, as the timing
-# makes it.
+# (docs/arms.md, "The other four arms"); lift_seconds: a lift, up and down again, as the timing
+# made it before the hop (≈ 0.3 s each way).
 draw:
   controller: cfec
   dynamics: double_integrator
