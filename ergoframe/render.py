@@ -12,23 +12,39 @@ def drawing_width_px(size: tuple[float, float], pen_width: float) -> int:
     return int(np.clip(round(2 * size[0] / pen_width), 512, 2048))
 
 
+# OpenCV draws a thick line an odd number of pixels wide (thickness t → 2⌈t/2⌉ + 1 for t ≥ 2,
+# and anti-aliasing adds ~0.4 px): at two or three pixels per pen that is up to 1.75× the pen.
+# So lines are drawn where the pen is exactly PEN_PX (odd) pixels wide, then area-averaged down.
+PEN_PX = 9
+MAX_FINE_PX = 12000  # the fine raster's longer side at most (memory): beyond, the pen is rounded
+
+
 def ink(xy: np.ndarray, size: tuple[float, float], pen_width: float, width_px: int | None = None,
         pen_down: np.ndarray | None = None) -> np.ndarray:
     """The path drawn with a pen of ``pen_width`` metres on white paper: uint8 grey, row 0 at
-    the top. Ink saturates where strokes overlap, as a marker does."""
+    the top. The lines are the pen's width (to within a few percent), and ink saturates where
+    strokes overlap, as a marker does."""
     W = width_px or drawing_width_px(size, pen_width)
     H = max(1, round(W * size[1] / size[0]))
-    scale = W / size[0]
-    can = np.full((H, W), 255, np.uint8)
     if len(xy) == 0:
-        return can
-    pts = np.stack([xy[:, 0] * scale, H - xy[:, 1] * scale], 1)
-    thickness = max(1, int(round(pen_width * scale)))
+        return np.full((H, W), 255, np.uint8)
+    fine = PEN_PX / pen_width if pen_width > 0 else W / size[0]  # pixels per metre
+    fine = min(fine, MAX_FINE_PX / max(size)) if fine * max(size) > MAX_FINE_PX else fine
+    fine = max(fine, W / size[0])
+    Wf, Hf = max(W, round(size[0] * fine)), max(H, round(size[1] * fine))
+    can = np.full((Hf, Wf), 255, np.uint8)
+    pts = np.stack([xy[:, 0] * Wf / size[0], Hf - xy[:, 1] * Hf / size[1]], 1)
+    px = pen_width * Wf / size[0]
+    drawn = max(1, 2 * int(round((px - 1) / 2)) + 1)  # the odd width nearest the pen's
+    thickness = 1 if drawn == 1 else drawn - 1  # OpenCV draws thickness t ≥ 2 as 2⌈t/2⌉ + 1
     strokes = [pts] if pen_down is None else _strokes(pts, pen_down)
     shift = 4
     polys = [np.round(s * (1 << shift)).astype(np.int32).reshape(-1, 1, 2) for s in strokes if len(s)]
-    cv2.polylines(can, polys, False, 0, thickness, cv2.LINE_AA, shift=shift)
-    return can
+    polys = [np.repeat(p, 2, axis=0) if len(p) == 1 else p for p in polys]  # a single touch: a dot
+    cv2.polylines(can, polys, False, 0, thickness, cv2.LINE_8, shift=shift)
+    if (Wf, Hf) == (W, H):
+        return can
+    return cv2.resize(can, (W, H), interpolation=cv2.INTER_AREA)
 
 
 def _strokes(pts: np.ndarray, down: np.ndarray) -> list[np.ndarray]:

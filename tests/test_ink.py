@@ -23,6 +23,18 @@ def test_tone_and_coverage_are_inverse():
     assert tone(0.0) == 0.0 and np.isclose(tone(1.0), 1 - np.exp(-1))
 
 
+@pytest.mark.parametrize("px_per_pen", [1.0, 2.0, 2.5, 3.07, 8.0])
+def test_a_rendered_line_is_the_pens_width(px_per_pen):
+    """drawing.png and the scorecard see the pen's real width, also at the two or three pixels
+    per pen drawing.png has (OpenCV alone draws 3 px for a 2 px pen, 5 px for 3 px)."""
+    L, px = 0.1, 512
+    w = px_per_pen * L / px
+    xy = np.array([[0.02, 0.05], [0.08, 0.053]])
+    dark = (1 - render.ink(xy, (L, L), w, px) / 255.0).sum() * (L / px) ** 2
+    drawn = w * np.hypot(0.06, 0.003) + np.pi * w * w / 4  # the line and its round ends
+    assert dark == pytest.approx(drawn, rel=0.05)
+
+
 @pytest.mark.parametrize("c", [0.3, 1.0, 2.5])
 def test_random_lines_darken_as_one_minus_exp_of_coverage(c):
     """Opaque lines (render.ink, as the scorecard draws them) dropped at random with coverage c
