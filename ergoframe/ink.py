@@ -35,7 +35,7 @@ from .interfaces import Observer, Plan, Problem
 from .kernels import deposit_path, lift_run
 
 __all__ = ["tone", "coverage", "TONE_MAX", "GRID_WIDTH_PX", "disc_factor", "footprint_factors", "with_ink_metric",
-           "Pen", "LiftRule", "LIFTS", "fit_budget", "tidy_strokes", "lift_along",
+           "Pen", "LiftRule", "LIFTS", "flattened", "fit_budget", "tidy_strokes", "lift_along",
            "InkGrid", "ComputedObserver", "ink_darkness"]
 
 TONE_MAX = 0.999  # darkness read back as coverage at most −ln(1 − 0.999) ≈ 6.9
@@ -106,8 +106,10 @@ class LiftRule:
     at least ``pen_down_owed`` lines' worth, up again below ``pen_up_owed`` (hysteresis); the
     target asks for tone ``darkest`` at its darkest (lowered to what the path can lay); strokes
     shorter than ``min_stroke`` (m) are dropped and pen-up stretches shorter than ``min_gap`` or
-    ``lift_gap`` lift lengths are drawn through. CFEC's parameters of the same names default to
-    these; :func:`lift_along` applies them to a path planned without a pen."""
+    ``lift_gap`` lift lengths are drawn through; ``flatten``: the blur (share of the width) by
+    which broad tones fade first when the time cannot lay them all (:func:`fit_budget`, 0 = off).
+    CFEC's parameters of the same names default to these; :func:`lift_along` applies them to a
+    path planned without a pen."""
 
     darkest: float = 0.85
     pen_down_owed: float = 0.6
@@ -115,6 +117,7 @@ class LiftRule:
     min_stroke: float = 0.002
     min_gap: float = 0.001
     lift_gap: float = 0.25
+    flatten: float = 0.03
 
 
 LIFTS = LiftRule()
@@ -183,18 +186,45 @@ def ink_darkness(xy, down, size, width: float, width_px: int | None = None) -> n
 
 
 # -- pen lifts ------------------------------------------------------------------------------
-def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0) -> np.ndarray:
-    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget, but
-    at least ``floor``."""
-    def total(beta):
-        return float(coverage(beta * density).sum())
+def flattened(density: np.ndarray, gamma: float, blur: float) -> np.ndarray:
+    """``density`` less ``gamma`` times its Gaussian blur (σ = ``blur`` × its width), clipped at 0
+    and scaled back so its 99.5th percentile is the density's: broad tones fade, what is darker
+    than its surroundings (an eye, a frame, the sky's rim around a star) keeps its darkness."""
+    if gamma <= 0:
+        return density
+    b = cv2.GaussianBlur(density, (0, 0), max(1.0, blur * density.shape[1]), borderType=cv2.BORDER_REFLECT)
+    f = np.clip(density - gamma * b, 0.0, None)
+    top, ref = float(np.percentile(f, 99.5)), float(np.percentile(density, 99.5))
+    return np.clip(f * (ref / top), 0.0, 1.0) if top > 0 else f
 
-    if total(darkest) <= budget:
+
+def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0,
+               flatten: float = 0.0) -> np.ndarray:
+    """Coverage per cell for tone β·density, β ≤ darkest the largest whose total ≤ budget, but
+    at least ``floor``.
+
+    With ``flatten`` > 0 (a blur, share of the width), a budget the darkest tone does not fit is
+    met by fading the broad tones first (:func:`flattened`, γ the least that fits): a busy or
+    dark photo keeps its features dark instead of every tone paling alike into an even
+    scribble. Only if γ = 1 does not fit is β lowered."""
+    def total(beta, d):
+        return float(coverage(beta * d).sum())
+
+    if total(darkest, density) <= budget:
         return coverage(darkest * density)
+    if flatten > 0:
+        lo, hi = 0.0, 1.0
+        if total(darkest, flattened(density, 1.0, flatten)) <= budget:
+            for _ in range(20):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if total(darkest, flattened(density, mid, flatten)) <= budget else (mid, hi)
+        density = flattened(density, hi, flatten)
+        if total(darkest, density) <= budget:
+            return coverage(darkest * density)
     lo, hi = 0.0, darkest
     for _ in range(40):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if total(mid) <= budget else (lo, mid)
+        lo, hi = (mid, hi) if total(mid, density) <= budget else (lo, mid)
     return coverage(max(lo, floor) * density)
 
 
@@ -259,7 +289,8 @@ def lift_along(plan: Plan, target: np.ndarray, size, pen: Pen, rule: LiftRule = 
     budget = float(np.hypot(*np.diff(P, axis=0).T).sum()) * grid.per_m
     one_line = grid.per_m * np.sqrt(grid.cell_area)
     hi, lo = rule.pen_down_owed * one_line, rule.pen_up_owed * one_line
-    want = fit_budget(density, rule.darkest, budget, floor=min(rule.darkest, float(tone(2.0 * hi))))
+    want = fit_budget(density, rule.darkest, budget, floor=min(rule.darkest, float(tone(2.0 * hi))),
+                      flatten=rule.flatten)
     (Lx, Ly), (H, W) = grid.size, grid.shape
     down = np.zeros(len(P), bool)
     down[0] = want[min(H - 1, max(0, int((Ly - P[0, 1]) / Ly * H))), min(W - 1, max(0, int(P[0, 0] / Lx * W)))] >= hi

@@ -73,3 +73,7 @@ dynamics:
   single_integrator: {}    # at pen.speed: what a stroke planner (classic, salient) is drawn with
 controllers:
   eisac: {speed_margin: 1.0}   # soft speed limit = pen.speed itself
+  # The arm's plan is pen-down at full speed about half of its time (the rest turns and hops):
+  # ask for the tones that half can lay, so broad dark areas fade before the features do
+  # (docs/photos.md, baxter_sim).
+  cfec: {ink_budget: 0.5}

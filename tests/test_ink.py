@@ -9,8 +9,8 @@ import pytest
 from ergoframe import render
 from ergoframe.basis import Basis
 from ergoframe.draw import draw
-from ergoframe.ink import (ComputedObserver, InkGrid, Pen, coverage, footprint_factors, ink_darkness, lift_along,
-                           tone, with_ink_metric)
+from ergoframe.ink import (ComputedObserver, InkGrid, LiftRule, Pen, coverage, fit_budget, footprint_factors,
+                           ink_darkness, lift_along, tone, with_ink_metric)
 from ergoframe.interfaces import Observer, Plan, Problem
 from ergoframe.profile import build, load_profile
 from ergoframe.target import Target
@@ -266,12 +266,13 @@ def test_lift_along_follows_the_owed_ink_with_hysteresis_and_the_lift_cost():
     x = 0.05 + 0.045 * np.sin(np.linspace(0, 40 * np.pi, 8001))  # 20 crossings of the canvas
     y = np.linspace(0.01, 0.09, 8001)
     plan = Plan(t=np.arange(8001) * 0.01, x=np.c_[x, y], u=np.zeros((8001, 2)), pen=np.c_[x, y])
-    down = lift_along(plan, target, size, Pen(width=0.0005)).pen_down
+    rule = LiftRule(flatten=0.0)  # tones as they are: fading the trace of grey would make it white
+    down = lift_along(plan, target, size, Pen(width=0.0005), rule).pen_down
     on_band = (x > 0.041) & (x < 0.059)
     off_band = (x < 0.039) | (x > 0.061)
     assert not down[off_band].any() and down[on_band].mean() > 0.5
     assert (np.diff(down.astype(int)) == 1).sum() <= 2 * 20 + 1  # no bobbing within a crossing
-    dear = lift_along(plan, target, size, Pen(width=0.0005, lift_length=0.5)).pen_down
+    dear = lift_along(plan, target, size, Pen(width=0.0005, lift_length=0.5), rule).pen_down
     assert (np.diff(dear.astype(int)) == 1).sum() < (np.diff(down.astype(int)) == 1).sum()
 
 
@@ -329,3 +330,24 @@ def test_plotter_gcode_and_svg_carry_the_lifts(tmp_path):
     assert len(gaps) >= s["scorecard"]["pen_lifts"] >= 3
     short = [(a, b) for a, b in gaps if seg[a:b + 1].sum() < shortest and not on_white[a:b].any()]
     assert not short
+
+
+def test_a_short_budget_fades_broad_tones_before_the_features():
+    """Small features darker than a broad dark field (a photo darker than the time can lay):
+    flattening keeps the features near the darkest tone; without it every tone pales alike,
+    the features with them. Both fit the budget; a budget that fits changes nothing."""
+    H, W = 120, 100
+    d = np.tile(0.6 + 0.3 * np.arange(W) / W, (H, 1))  # a broad field, darker to the right
+    feature = np.zeros((H, W), bool)
+    for r in (20, 55, 90):
+        for c in (20, 50, 80):
+            feature[r : r + 4, c : c + 4] = True  # nine 4 × 4 features, 1.2 % of the cells
+    d[feature] = 1.0
+    need = coverage(0.85 * d).sum()
+    budget = 0.3 * need
+    plain = fit_budget(d, 0.85, budget)
+    flat = fit_budget(d, 0.85, budget, flatten=0.03)
+    assert plain.sum() <= budget * 1.001 and flat.sum() <= budget * 1.001
+    assert tone(flat[feature]).mean() > 0.75  # the features keep most of the darkest tone (0.85)
+    assert tone(plain[feature]).mean() < 0.4  # ... which paling alike takes from them
+    assert np.allclose(fit_budget(d, 0.85, 2 * need, flatten=0.03), coverage(0.85 * d))

@@ -70,9 +70,12 @@ class CFEC(Controller):
         lift_gap: float = Field(LIFTS.lift_gap, ge=0, description=(
             "ink: pen-up stretches shorter than this many of the pen's lift lengths are drawn through "
             "(1: a lift must spare as much path as the machine draws in its time)"))
+        flatten: float = Field(LIFTS.flatten, ge=0, le=0.5, description=(
+            "ink: when the time cannot lay every tone, the broad ones fade first: the target less "
+            "its blur at this share of the width, as much as the budget needs (0: all tones pale alike)"))
         ink_budget: float = Field(1.0, gt=0, description=(
             "ink: the coverage asked for at most, as a share of what the pen lays in the whole duration "
-            "at full speed (the darkest tone is lowered to fit)"))
+            "at full speed (broad tones fade, then the darkest is lowered, to fit)"))
         replan_period: float = Field(1.0, gt=0, description=(
             "ink: seconds of drawing between replans from the observed ink"))
 
@@ -133,15 +136,15 @@ class CFEC(Controller):
         K = basis.K
         grid = InkGrid(basis.size, pen.width)
         density = np.clip(grid.resample(problem.target), 0.0, 1.0)
-        # Ask for no more ink than the time can lay (pen-down at full speed throughout): the
-        # darkest tone is lowered until the coverage asked for fits that budget, so the tones
-        # stay in proportion instead of the dark half eating all the time.
+        # Ask for no more ink than the time can lay (pen-down at full speed throughout): broad
+        # tones fade first, then the darkest is lowered, until the coverage asked for fits that
+        # budget, so the dark half does not eat all the time and the features stay dark.
         budget = float(dynamics.u_max if order == 1 else p.pen_speed) * problem.duration * pen.width \
             / grid.cell_area * p.ink_budget
         one_line = grid.per_m * np.sqrt(grid.cell_area)
         hi, lo = p.pen_down_owed * one_line, p.pen_up_owed * one_line
         # ... but the darkest part always asks for the pen (a short drawing draws it first)
-        want = fit_budget(density, p.darkest, budget, floor=min(p.darkest, float(tone(2.0 * hi))))
+        want = fit_budget(density, p.darkest, budget, floor=min(p.darkest, float(tone(2.0 * hi))), flatten=p.flatten)
         if not want.sum() > 0:
             raise PlanningError("cfec: the target asks for no ink")
         g = footprint_factors(basis, pen.width)
