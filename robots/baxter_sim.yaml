@@ -73,7 +73,6 @@ dynamics:
   single_integrator: {}    # at pen.speed: what a stroke planner (classic, salient) is drawn with
 controllers:
   eisac: {speed_margin: 1.0}   # soft speed limit = pen.speed itself
-  # The arm's plan is pen-down at full speed about half of its time (the rest turns and hops):
-  # ask for the tones that half can lay, so broad dark areas fade before the features do
-  # (docs/photos.md, baxter_sim).
+  # Aim at the tones half the time can lay: with a line this coarse the broad dark areas then
+  # fade before the features do (chosen on the gallery: docs/photos.md, section 6).
   cfec: {ink_budget: 0.5}
