@@ -14,7 +14,8 @@ def drawing_width_px(size: tuple[float, float], pen_width: float) -> int:
 
 # OpenCV draws a thick line an odd number of pixels wide (thickness t → 2⌈t/2⌉ + 1 for t ≥ 2,
 # and anti-aliasing adds ~0.4 px): at two or three pixels per pen that is up to 1.75× the pen.
-# So lines are drawn where the pen is exactly PEN_PX (odd) pixels wide, then area-averaged down.
+# So lines are drawn on a finer raster where the pen is an odd number of pixels, at least PEN_PX,
+# then area-averaged down.
 PEN_PX = 9
 MAX_FINE_PX = 12000  # the fine raster's longer side at most (memory): beyond, the pen is rounded
 
@@ -28,9 +29,12 @@ def ink(xy: np.ndarray, size: tuple[float, float], pen_width: float, width_px: i
     H = max(1, round(W * size[1] / size[0]))
     if len(xy) == 0:
         return np.full((H, W), 255, np.uint8)
-    fine = PEN_PX / pen_width if pen_width > 0 else W / size[0]  # pixels per metre
-    fine = min(fine, MAX_FINE_PX / max(size)) if fine * max(size) > MAX_FINE_PX else fine
-    fine = max(fine, W / size[0])
+    if pen_width > 0:  # the pen an odd number of pixels wide, at least PEN_PX and the output's
+        odd = max(PEN_PX, int(np.ceil(pen_width * W / size[0])))
+        fine = (odd + 1 - odd % 2) / pen_width  # pixels per metre
+    else:
+        fine = W / size[0]
+    fine = max(min(fine, MAX_FINE_PX / max(size)), W / size[0])
     Wf, Hf = max(W, round(size[0] * fine)), max(H, round(size[1] * fine))
     can = np.full((Hf, Wf), 255, np.uint8)
     pts = np.stack([xy[:, 0] * Wf / size[0], Hf - xy[:, 1] * Hf / size[1]], 1)
