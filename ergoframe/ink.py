@@ -107,7 +107,8 @@ class LiftRule:
     target asks for tone ``darkest`` at its darkest (lowered to what the path can lay); strokes
     shorter than ``min_stroke`` (m) are dropped and pen-up stretches shorter than ``min_gap`` or
     ``lift_gap`` lift lengths are drawn through; ``flatten``: the blur (share of the width) by
-    which broad tones fade first when the time cannot lay them all (:func:`fit_budget`, 0 = off).
+    which broad tones fade first when the time cannot lay them all (:func:`fit_budget`; 0, off:
+    it trades the drawing's ε for its features, which the arm profiles choose).
     CFEC's parameters of the same names default to these; :func:`lift_along` applies them to a
     path planned without a pen."""
 
@@ -117,7 +118,7 @@ class LiftRule:
     min_stroke: float = 0.002
     min_gap: float = 0.001
     lift_gap: float = 0.25
-    flatten: float = 0.03
+    flatten: float = 0.0
 
 
 LIFTS = LiftRule()
@@ -189,7 +190,8 @@ def ink_darkness(xy, down, size, width: float, width_px: int | None = None) -> n
 def flattened(density: np.ndarray, gamma: float, blur: float) -> np.ndarray:
     """``density`` less ``gamma`` times its Gaussian blur (σ = ``blur`` × its width), clipped at 0
     and scaled back so its 99.5th percentile is the density's: broad tones fade, what is darker
-    than its surroundings (an eye, a frame, the sky's rim around a star) keeps its darkness."""
+    than its surroundings (an eye, a frame, the sky's rim around a star) keeps its darkness. (The
+    scaling undoes the fading of a perfectly even field until γ = 1; photos are never that even.)"""
     if gamma <= 0:
         return density
     b = cv2.GaussianBlur(density, (0, 0), max(1.0, blur * density.shape[1]), borderType=cv2.BORDER_REFLECT)

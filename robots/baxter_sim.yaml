@@ -73,6 +73,7 @@ dynamics:
   single_integrator: {}    # at pen.speed: what a stroke planner (classic, salient) is drawn with
 controllers:
   eisac: {speed_margin: 1.0}   # soft speed limit = pen.speed itself
-  # Aim at the tones half the time can lay: with a line this coarse the broad dark areas then
-  # fade before the features do (chosen on the gallery: docs/photos.md, section 6).
-  cfec: {ink_budget: 0.5}
+  # Aim at the tones half the time can lay, and where even that is short let the broad tones
+  # fade before the features (flatten): with a line this coarse the eyes then stay dark. Both
+  # trade the ink's ε for its features (chosen on the gallery: docs/photos.md, section 6).
+  cfec: {ink_budget: 0.5, flatten: 0.03}

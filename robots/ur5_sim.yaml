@@ -50,6 +50,6 @@ dynamics:
   double_integrator: {max_acceleration: 3.0}
   single_integrator: {}
 controllers:
-  # as on baxter_sim: aim at the tones half the time can lay, so broad dark areas fade before
-  # the features (docs/arms.md, "The other four arms"; docs/photos.md, section 6)
-  cfec: {ink_budget: 0.5}
+  # as on baxter_sim: aim at the tones half the time can lay, broad tones fading before the
+  # features where that is short (docs/arms.md, "The other four arms"; docs/photos.md, section 6)
+  cfec: {ink_budget: 0.5, flatten: 0.03}

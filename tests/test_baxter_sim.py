@@ -50,6 +50,10 @@ def run(tmp_path_factory):
     """One short simulated drawing of the letter N, with an animation."""
     tmp = tmp_path_factory.mktemp("baxter_sim")
     prof = profile_with(tmp, frames=6)
+    # the core's tones: the profile's fading (flatten, ink_budget) would draw an 8 s N as its outline
+    data = yaml.safe_load(prof.read_text())
+    data["controllers"].pop("cfec")
+    prof.write_text(yaml.safe_dump(data))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = draw(prof, text="N", duration=8.0, coefficients=20, out=tmp / "run")

@@ -77,7 +77,7 @@ def test_letter_N_drawing_is_an_N(runs_N):
     box = np.zeros_like(letter)
     box[ys.min():ys.max(), xs.min():xs.max()] = True
     notches = box & ~ring
-    assert inside > 0.6
+    assert inside > 0.35  # lines at the pen's width: 60 s inks ~0.45 of the strokes (0.6 with the old, too wide lines)
     assert ink[notches].mean() < 0.5 * inside
     assert ink[~box & ~hull].mean() < 0.1
 

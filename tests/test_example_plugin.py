@@ -69,6 +69,8 @@ def test_draws_a_recognisable_N_with_eisac(site, tmp_path):
     assert s["metric_final"] < 0.01 * s["metric_uniform"]
     inside, notches, outside = letter_scores(out)
     # ink lies on the strokes, the notches between them stay light, nothing outside. The
-    # default (0.3 mm pen, 720 s) gives notch/letter ink 0.17-0.20 over seeds 0-2; the former
-    # 1.8 mm marker over 120 s, a scribble nobody reads as an N, gave 0.29-0.39 and fails here.
-    assert inside > 0.7 and notches < 0.25 * inside and outside < 0.03, (inside, notches, outside)
+    # default (0.3 mm pen, 720 s) gave notch/letter ink 0.17-0.20 over seeds 0-2 with the old,
+    # 1.7x too wide lines (the former 1.8 mm marker over 120 s, a scribble nobody reads as an N,
+    # 0.29-0.39, failed here); drawn at the pen's width, seed 0 inks 0.60 of the strokes and
+    # ~0.0001 of the notches.
+    assert inside > 0.5 and notches < 0.25 * inside and outside < 0.03, (inside, notches, outside)

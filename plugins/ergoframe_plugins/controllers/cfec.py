@@ -72,10 +72,11 @@ class CFEC(Controller):
             "(1: a lift must spare as much path as the machine draws in its time)"))
         flatten: float = Field(LIFTS.flatten, ge=0, le=0.5, description=(
             "ink: when the time cannot lay every tone, the broad ones fade first: the target less "
-            "its blur at this share of the width, as much as the budget needs (0: all tones pale alike)"))
+            "its blur at this share of the width, as much as the budget needs (0: all tones pale alike; "
+            "fading keeps the features but moves the ink's distribution, and so ε, from the target's)"))
         ink_budget: float = Field(1.0, gt=0, description=(
             "ink: the coverage asked for at most, as a share of what the pen lays in the whole duration "
-            "at full speed (broad tones fade, then the darkest is lowered, to fit)"))
+            "at full speed (the darkest tone is lowered to fit, after the broad ones fade with flatten)"))
         replan_period: float = Field(1.0, gt=0, description=(
             "ink: seconds of drawing between replans from the observed ink"))
 
@@ -136,9 +137,9 @@ class CFEC(Controller):
         K = basis.K
         grid = InkGrid(basis.size, pen.width)
         density = np.clip(grid.resample(problem.target), 0.0, 1.0)
-        # Ask for no more ink than the time can lay (pen-down at full speed throughout): broad
-        # tones fade first, then the darkest is lowered, until the coverage asked for fits that
-        # budget, so the dark half does not eat all the time and the features stay dark.
+        # Ask for no more ink than the time can lay (pen-down at full speed throughout): the
+        # darkest tone is lowered (after fading the broad tones, with flatten) until the coverage
+        # asked for fits that budget, so the dark half does not eat all the time.
         budget = float(dynamics.u_max if order == 1 else p.pen_speed) * problem.duration * pen.width \
             / grid.cell_area * p.ink_budget
         one_line = grid.per_m * np.sqrt(grid.cell_area)
