@@ -187,17 +187,21 @@ def ink_darkness(xy, down, size, width: float, width_px: int | None = None) -> n
 
 
 # -- pen lifts ------------------------------------------------------------------------------
-def flattened(density: np.ndarray, gamma: float, blur: float) -> np.ndarray:
+def flattened(density: np.ndarray, gamma: float, blur: float, blurred: np.ndarray | None = None) -> np.ndarray:
     """``density`` less ``gamma`` times its Gaussian blur (σ = ``blur`` × its width), clipped at 0
     and scaled back so its 99.5th percentile is the density's: broad tones fade, what is darker
     than its surroundings (an eye, a frame, the sky's rim around a star) keeps its darkness. (The
     scaling undoes the fading of a perfectly even field until γ = 1; photos are never that even.)"""
     if gamma <= 0:
         return density
-    b = cv2.GaussianBlur(density, (0, 0), max(1.0, blur * density.shape[1]), borderType=cv2.BORDER_REFLECT)
+    b = _blurred(density, blur) if blurred is None else blurred
     f = np.clip(density - gamma * b, 0.0, None)
     top, ref = float(np.percentile(f, 99.5)), float(np.percentile(density, 99.5))
     return np.clip(f * (ref / top), 0.0, 1.0) if top > 0 else f
+
+
+def _blurred(density: np.ndarray, blur: float) -> np.ndarray:
+    return cv2.GaussianBlur(density, (0, 0), max(1.0, blur * density.shape[1]), borderType=cv2.BORDER_REFLECT)
 
 
 def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float = 0.0,
@@ -215,12 +219,17 @@ def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float 
     if total(darkest, density) <= budget:
         return coverage(darkest * density)
     if flatten > 0:
+        b = _blurred(density, flatten)  # the same for every γ
+
+        def fade(gamma):
+            return flattened(density, gamma, flatten, b)
+
         lo, hi = 0.0, 1.0
-        if total(darkest, flattened(density, 1.0, flatten)) <= budget:
+        if total(darkest, fade(1.0)) <= budget:
             for _ in range(20):
                 mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if total(darkest, flattened(density, mid, flatten)) <= budget else (mid, hi)
-        density = flattened(density, hi, flatten)
+                lo, hi = (lo, mid) if total(darkest, fade(mid)) <= budget else (mid, hi)
+        density = fade(hi)
         if total(darkest, density) <= budget:
             return coverage(darkest * density)
     lo, hi = 0.0, darkest
