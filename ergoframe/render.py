@@ -4,7 +4,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["ink", "drawing_width_px"]
+__all__ = ["ink", "drawing_width_px", "line_thickness"]
 
 
 def drawing_width_px(size: tuple[float, float], pen_width: float) -> int:
@@ -18,6 +18,13 @@ def drawing_width_px(size: tuple[float, float], pen_width: float) -> int:
 # then area-averaged down.
 PEN_PX = 9
 MAX_FINE_PX = 12000  # the fine raster's longer side at most (memory): beyond, the pen is rounded
+
+
+def line_thickness(px: float) -> tuple[int, int]:
+    """OpenCV's ``thickness`` for the line nearest ``px`` pixels wide, and that line's width
+    (OpenCV draws thickness t ≥ 2 as an odd 2⌈t/2⌉ + 1 pixels, with LINE_8)."""
+    drawn = max(1, 2 * int(round((px - 1) / 2)) + 1)
+    return (1 if drawn == 1 else drawn - 1), drawn
 
 
 def ink(xy: np.ndarray, size: tuple[float, float], pen_width: float, width_px: int | None = None,
@@ -39,8 +46,7 @@ def ink(xy: np.ndarray, size: tuple[float, float], pen_width: float, width_px: i
     can = np.full((Hf, Wf), 255, np.uint8)
     pts = np.stack([xy[:, 0] * Wf / size[0], Hf - xy[:, 1] * Hf / size[1]], 1)
     px = pen_width * Wf / size[0]
-    drawn = max(1, 2 * int(round((px - 1) / 2)) + 1)  # the odd width nearest the pen's
-    thickness = 1 if drawn == 1 else drawn - 1  # OpenCV draws thickness t ≥ 2 as 2⌈t/2⌉ + 1
+    thickness, _ = line_thickness(px)
     strokes = [pts] if pen_down is None else _strokes(pts, pen_down)
     shift = 4
     polys = [np.round(s * (1 << shift)).astype(np.int32).reshape(-1, 1, 2) for s in strokes if len(s)]

@@ -324,6 +324,20 @@ def test_ink_is_deposited_only_where_the_tip_touches():
     assert 2 <= dark <= 4
 
 
+@pytest.mark.parametrize("px_per_pen", [2.0, 2.5, 3.072, 3.2, 3.5, 4.0])  # 3.072, 3.2: the arm profiles'
+def test_the_simulated_line_is_the_pens_width(px_per_pen):
+    """ink.png's lines are the pen's width (OpenCV alone draws odd widths only: 13 px for a
+    pen of 12.3 on a 4× grid, 15 for 12.8)."""
+    L, W = 0.1, 512
+    w = px_per_pen * L / W
+    ink = InkGrid((L, L), w, W)
+    for x in np.linspace(0.02, 0.08, 200):
+        ink.add((x, 0.05 + 0.05 * (x - 0.02)), on=True)
+    dark = ink.density.sum() * (L / W) ** 2
+    drawn = w * np.hypot(0.06, 0.003) + np.pi * w * w / 4  # the line and its round ends
+    assert dark == pytest.approx(drawn, rel=0.07 if px_per_pen == 2.0 else 0.04)
+
+
 def _face_likeness(run: Path, n: int = 128, sigma: float = 1.0) -> float:
     """Correlation of ink and target over the portrait's face (below the hairline, between the
     ears) at 128 px across the face: eyes, nose and mouth, which the whole-canvas likeness at

@@ -13,14 +13,18 @@ import cv2
 import numpy as np
 
 from ergoframe.basis import Basis
-from ergoframe.render import drawing_width_px
+from ergoframe.render import MAX_FINE_PX, drawing_width_px, line_thickness
 
 __all__ = ["INK_RGB", "InkGrid", "ink_likeness", "overlay"]
 
 INK_RGB = (20, 30, 85)  # the fineliner's colour where the ink is solid, as the camera shows it
 
 SHIFT = 4  # sub-pixel bits for OpenCV's line drawing
-SUPER = 4  # lines are drawn at 4× and area-averaged down, so their width is the pen's, not ±1 px
+# Lines are drawn on a grid an integer factor finer and area-averaged down, so their width is
+# the pen's, not ±1 px. OpenCV draws odd widths only, so the factor is the least one where the
+# pen is within WIDTH_TOLERANCE of an odd number of fine pixels (else the nearest found).
+SUPERS = range(3, 9)
+WIDTH_TOLERANCE = 0.03
 
 
 class InkGrid:
@@ -33,8 +37,12 @@ class InkGrid:
         self.H = max(1, round(self.W * self.size[1] / self.size[0]))
         self.scale = self.W / self.size[0]
         line = pen_width if line_width is None else line_width  # the line drawn (default: the pen's)
-        self.thickness = max(1, int(round(line * self.scale * SUPER)))
-        self._hi = np.full((self.H * SUPER, self.W * SUPER), 255, np.uint8)
+        px = line * self.scale
+        fits = [k for k in SUPERS if k * max(self.W, self.H) <= MAX_FINE_PX] or [SUPERS[0]]
+        error = {k: abs(line_thickness(px * k)[1] / (px * k) - 1) for k in fits}
+        self.super = next((k for k in fits if error[k] <= WIDTH_TOLERANCE), min(fits, key=error.get))
+        self.thickness, _ = line_thickness(px * self.super)
+        self._hi = np.full((self.H * self.super, self.W * self.super), 255, np.uint8)
         self.image = np.full((self.H, self.W), 255, np.uint8)
         self._xy = array("d")  # x0, y0, x1, y1, …: one sample per physics step, compact
         self._on = array("b")
@@ -62,7 +70,8 @@ class InkGrid:
         if n - a >= 1:
             xy = np.frombuffer(self._xy, float)[2 * a:2 * n].reshape(-1, 2).copy()  # no live view: adds resize
             on = np.frombuffer(self._on, np.int8)[a:n].astype(bool)
-            pts = np.stack([xy[:, 0] * self.scale, self.H - xy[:, 1] * self.scale], 1) * SUPER
+            S = self.super
+            pts = np.stack([xy[:, 0] * self.scale, self.H - xy[:, 1] * self.scale], 1) * S
             edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
             polys = []
             for s, e in zip(edges[::2], edges[1::2]):
@@ -73,13 +82,13 @@ class InkGrid:
             if polys:
                 cv2.polylines(self._hi, polys, False, 0, self.thickness, cv2.LINE_8, shift=SHIFT)
                 # Only the region the new lines touch is averaged down again: a camera
-                # watching the drawing flushes every replan, and the 4× grid is ~40 MB.
+                # watching the drawing flushes every replan, and the fine grid is up to ~100 MB.
                 lo = np.concatenate(polys).reshape(-1, 2).min(0) / (1 << SHIFT) - self.thickness
                 hi = np.concatenate(polys).reshape(-1, 2).max(0) / (1 << SHIFT) + self.thickness
-                x0, y0 = (max(0, int(v // SUPER) - 1) for v in lo)
-                x1, y1 = min(self.W, int(hi[0] // SUPER) + 2), min(self.H, int(hi[1] // SUPER) + 2)
+                x0, y0 = (max(0, int(v // S) - 1) for v in lo)
+                x1, y1 = min(self.W, int(hi[0] // S) + 2), min(self.H, int(hi[1] // S) + 2)
                 if x1 > x0 and y1 > y0:
-                    self.image[y0:y1, x0:x1] = cv2.resize(self._hi[y0 * SUPER:y1 * SUPER, x0 * SUPER:x1 * SUPER],
+                    self.image[y0:y1, x0:x1] = cv2.resize(self._hi[y0 * S:y1 * S, x0 * S:x1 * S],
                                                           (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
         self._drawn = n
         return self.image
