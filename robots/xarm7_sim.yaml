@@ -47,5 +47,6 @@ dynamics:
   single_integrator: {}
 controllers:
   # as on baxter_sim: aim at the tones half the time can lay, broad tones fading before the
-  # features where that is short (docs/arms.md, "The other four arms"; docs/photos.md, section 6)
-  cfec: {ink_budget: 0.5, flatten: 0.03}
+  # features where that is short, light gaps lifted over from 0.15 lift lengths, pen-up travel
+  # counted half (docs/arms.md, "The other four arms"; docs/photos.md, sections 6 and 7)
+  cfec: {ink_budget: 0.5, flatten: 0.03, lift_gap: 0.15, pen_up_weight: 0.5}
