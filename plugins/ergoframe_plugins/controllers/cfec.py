@@ -59,9 +59,9 @@ class CFEC(Controller):
         pen_up_owed: float = Field(LIFTS.pen_up_owed, ge=0, description=(
             "ink: the pen goes up where less than this many lines' worth is owed (hysteresis: "
             "at most pen_down_owed)"))
-        pen_up_weight: float = Field(0.2, ge=0, le=1, description=(
-            "ink: the weight of pen-up travel in the time average (0: only ink counts; > 0 keeps "
-            "the pen moving on once what it hovers over is done)"))
+        pen_up_weight: float = Field(0.2, gt=0, le=1, description=(
+            "ink: the weight of pen-up travel in the time average; it keeps the pen moving on once "
+            "what it hovers over is done (at 0 the pen stalls there and the drawing stays blank)"))
         min_stroke: float = Field(LIFTS.min_stroke, ge=0, description=(
             "ink: strokes shorter than this, m, are not drawn (nor shorter than the pen's lift length)"))
         min_gap: float = Field(LIFTS.min_gap, ge=0, description=(
