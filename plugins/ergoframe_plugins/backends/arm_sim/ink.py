@@ -82,7 +82,7 @@ class InkGrid:
             if polys:
                 cv2.polylines(self._hi, polys, False, 0, self.thickness, cv2.LINE_8, shift=SHIFT)
                 # Only the region the new lines touch is averaged down again: a camera
-                # watching the drawing flushes every replan, and the fine grid is up to ~100 MB.
+                # watching the drawing flushes every replan, and the fine grid can be 12,000 px a side.
                 lo = np.concatenate(polys).reshape(-1, 2).min(0) / (1 << SHIFT) - self.thickness
                 hi = np.concatenate(polys).reshape(-1, 2).max(0) / (1 << SHIFT) + self.thickness
                 x0, y0 = (max(0, int(v // S) - 1) for v in lo)
