@@ -328,3 +328,38 @@ def test_draw_writes_joints_csv_and_the_geometry_checks_out(tmp_path, pipe):
     xyz = (T[:3, :3] @ np.c_[tr["x"], tr["y"], tr["height"]].T).T + T[:3, 3]
     np.testing.assert_allclose(xyz, P, atol=1e-6)
     assert (res.out / "commands.jsonl").read_text().count("\n") == len(j["t"])
+
+
+# A state ur5_sim's stream met on its last tick (grace_hopper at 480 s): Ruckig 0.19's solver
+# raises on it, with or without a minimum duration, though a tick later is easily reached.
+_RUCKIG_EDGE = {
+    "current": ([-0.24502334594416908, -1.584108726140553, 2.0661000261777533, -2.05282491062384,
+                 -1.570796268485508, -9.533324598866224e-06],
+                [0.006734609845386345, 0.001971512276852443, -0.007500000000005169, 0.014766355849255706,
+                 -4.239037608137563e-07, -9.91948398449727e-07],
+                [-0.8223318712152725, 0.0, 1.5000000000005171, -2.4704974212485253, 0.0, 0.0]),
+    "target": [-0.24499892225585113, -1.5840961585084887, 2.066075026177753, -2.0527749793544956,
+               -1.5707962727205291, -9.543229642794823e-06],
+}
+
+
+def test_a_replan_ruckigs_solver_fails_on_arrives_a_tick_later_within_the_limits():
+    from ergoframe_plugins.backends.arm.stream import Streamer, _Columns
+    from ergoframe_plugins.backends.arm.timing import Limits
+
+    limits = Limits(lower=np.full(6, -3.14), upper=np.full(6, 3.14), velocity=np.array([2.0, 2, 2, 3, 3, 3]),
+                    acceleration=np.array([4.0, 4, 4, 8, 8, 8]), jerk=np.array([150.0, 150, 150, 300, 300, 300]))
+    dt = 0.01
+    streamer = Streamer(limits, dt, lookahead=0.05)
+    q0, qd0, qdd0 = (np.array(a) for a in _RUCKIG_EDGE["current"])
+    goal = np.array(_RUCKIG_EDGE["target"])
+    cols = _Columns(dt, 6)
+    cols.add(q0, qd0, qdd0)
+    rk = streamer.rk
+    otg, inp, out = rk.Ruckig(6, dt), streamer._input(), rk.OutputParameter(6)
+    ticks = streamer._track(otg, inp, out, np.array([q0, goal]), np.zeros((2, 6)), np.zeros((2, 6)), cols,
+                            lambda k, phase: None, np.zeros(2, int), StopRequest())
+    q, qd, qdd, jerk = cols.arrays()
+    assert ticks >= 2 and np.abs(q[-1] - goal).max() < 1e-9 and np.abs(qd[-1]).max() < 1e-9
+    assert (np.abs(qd) <= limits.velocity + 1e-9).all() and (np.abs(qdd) <= limits.acceleration + 1e-9).all()
+    assert (np.abs(jerk[1:]) <= limits.jerk * (1 + 1e-6)).all()

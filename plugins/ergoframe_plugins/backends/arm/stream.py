@@ -29,6 +29,7 @@ from .timing import Limits, Segment
 __all__ = ["StreamResult", "Streamer", "StopRequest", "StreamStopped", "stop_on_signals"]
 
 _STOP_TICKS_MAX = 100_000  # a braking that takes longer than this is a bug, not a stop
+_LATE_TICKS = 3  # a re-plan Ruckig fails on is tried again this many ticks later at most
 
 
 class StopRequest:
@@ -219,6 +220,19 @@ class Streamer:
         self._track(otg, inp, out, seg.q, seg.qd, seg.qdd, cols, deliver, np.full(len(seg), ph), never)
         return ph, len(cols) - n0
 
+    def _update(self, otg, inp, out):
+        """``otg.update(inp, out)``; where Ruckig's solver fails on a state it should solve (rare
+        inputs, e.g. on the final approach to rest), the same target a tick later, up to
+        ``_LATE_TICKS`` ticks: the limits still hold, the arm arrives that much behind."""
+        first = inp.minimum_duration or 0.0
+        for late in range(_LATE_TICKS + 1):
+            try:
+                return otg.update(inp, out)
+            except self.rk.RuckigError:
+                if late == _LATE_TICKS:
+                    raise
+                inp.minimum_duration = first + (late + 1) * self.dt
+
     def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
                stop: StopRequest) -> int:
         """Ticks 1 … toward the end of the reference (at rest); returns how many ticks ``cols``
@@ -240,7 +254,7 @@ class Streamer:
                 inp.target_acceleration = qddl[j]
                 inp.minimum_duration = (j - k + 1) * dt if j > k - 1 else None
                 try:
-                    res = otg.update(inp, out)
+                    res = self._update(otg, inp, out)
                 except rk.RuckigError as exc:
                     if k >= M - 1 and np.abs(cols.last()[0] - last).max() < 1e-6:
                         break  # at the final rest state to rounding: done
