@@ -221,17 +221,24 @@ class Streamer:
         return ph, len(cols) - n0
 
     def _update(self, otg, inp, out):
-        """``otg.update(inp, out)``; where Ruckig's solver fails on a state it should solve (rare
-        inputs, e.g. on the final approach to rest), the same target a tick later, up to
-        ``_LATE_TICKS`` ticks: the limits still hold, the arm arrives that much behind."""
+        """``otg.update(inp, out)`` and the Ruckig instance used. Where Ruckig's solver fails on a
+        state it should solve (rare inputs, e.g. on the final approach to rest: it raises, or
+        returns a non-finite command), a fresh instance is asked for the same target a tick later,
+        up to ``_LATE_TICKS`` ticks: the limits still hold, the arm arrives that much behind."""
         first = inp.minimum_duration or 0.0
         for late in range(_LATE_TICKS + 1):
+            if late:
+                otg = self.rk.Ruckig(self.dof, self.dt)
+                inp.minimum_duration = first + late * self.dt
             try:
-                return otg.update(inp, out)
+                res = otg.update(inp, out)
             except self.rk.RuckigError:
                 if late == _LATE_TICKS:
                     raise
-                inp.minimum_duration = first + (late + 1) * self.dt
+                continue
+            if np.isfinite([out.new_position, out.new_velocity, out.new_acceleration]).all():
+                return res, otg
+        raise self.rk.RuckigError(f"[ruckig] a non-finite command {_LATE_TICKS} ticks late")
 
     def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
                stop: StopRequest) -> int:
@@ -254,7 +261,7 @@ class Streamer:
                 inp.target_acceleration = qddl[j]
                 inp.minimum_duration = (j - k + 1) * dt if j > k - 1 else None
                 try:
-                    res = self._update(otg, inp, out)
+                    res, otg = self._update(otg, inp, out)
                 except rk.RuckigError as exc:
                     if k >= M - 1 and np.abs(cols.last()[0] - last).max() < 1e-6:
                         break  # at the final rest state to rounding: done
