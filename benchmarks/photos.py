@@ -219,6 +219,8 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
                                      coefficients=old.get("coefficients"), controller=None, dynamics=None, seed=None,
                                      fit=None, ink=ink, detail=detail,
                                      feedback=None if ink else "none")
+                if ink and "duration" not in old:  # as draw() plans it: the duration may follow the tones
+                    s = s.replace(duration_range=profile.draw.duration_range)
                 t0 = time.perf_counter()
                 res = _draw(prof, s, str(path), tgt, None, out / robot / name / when, True, None, original=grey,
                             feedback_asked=False)
@@ -229,6 +231,7 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
                     card = {**card, **{k: ink_card[k] for k in ("structure_256", "ssim_64", "tone_correlation_64")}}
                 row[when] = {k: card[k] for k in ("structure_256", "ssim_64", "pen_lifts", "ink_coverage",
                                                   "robot_seconds", "pen_down_length_m")}
+                row[when]["duration"] = res.summary["duration"]
                 row[when]["plan_seconds"] = res.summary["plan_seconds"]
                 row[when]["wall_seconds"] = wall
             rows.append(row)
@@ -240,11 +243,11 @@ def before_after(out: Path, robots: list[str], images: list[str], cfec: dict | N
     out.mkdir(parents=True, exist_ok=True)
     (out / "ink.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
     lines = ["| robot | image | structure before → after | ssim_64 before → after | lifts | "
-             "robot s before → after |", "|---|---|---|---|---|---|"]
+             "planned s after | robot s before → after |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         b, a = r["before"], r["after"]
         lines.append(f"| {r['robot']} | {r['image']} | {b['structure_256']:.2f} → {a['structure_256']:.2f} | "
-                     f"{b['ssim_64']:.2f} → {a['ssim_64']:.2f} | {a['pen_lifts']} | "
+                     f"{b['ssim_64']:.2f} → {a['ssim_64']:.2f} | {a['pen_lifts']} | {a['duration']:g} | "
                      f"{b['robot_seconds']:.0f} → {a['robot_seconds']:.0f} |")
     for robot in robots:
         rr = [r for r in rows if r["robot"] == robot]

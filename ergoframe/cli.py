@@ -309,6 +309,9 @@ def cmd_draw(a) -> int:
         print(f"drew {s.source} with {s.controller} + {s.dynamics} on {s.robot}: "
               f"ε = {s.metric_final:.4g} (uniform ink: {s.metric_uniform:.4g}), "
               f"planned in {s.plan_seconds:.2f} s")
+        if s.duration_needed is not None and s.duration > s.duration_range[0]:  # the tones chose the longer time
+            print(f"drawing time {s.duration:g} s (draw.max_duration): the tones need {s.duration_needed:.0f} s, "
+                  f"more than draw.duration's {s.duration_range[0]:g} s; --duration sets it exactly")
         print(f"run written to {res.out}  (open drawing.png and report.png)")
     return 0
 

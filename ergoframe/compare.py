@@ -1,6 +1,7 @@
 """Draw one image with several planners at the same budget and score every drawing.
 
-The budget is the drawing time: every planner gets the profile's ``duration`` and the same
+The budget is the drawing time: every planner gets the profile's ``duration`` (fitted once to the
+image, with the profile's controller, when the profile sets ``draw.max_duration``) and the same
 dynamics' speed bound, and pen-up travel counts toward the time for the planners that lift
 the pen. Each drawing is a full run directory (made by ``ergoframe.draw.draw`` and the
 profile's backend, so the same machine draws it), scored against the image as the user gave
@@ -116,6 +117,15 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
     out = Path(out)
     _check_out(out, planners, overwrite)
     K = profile.draw.coefficients if coefficients is None else int(coefficients)
+    why = ""
+    if duration is None and profile.draw.max_duration is not None:  # one time for all, fitted to the image
+        from .draw import fitted_settings
+
+        fitted = fitted_settings(robot, image=image, coefficients=K, seed=seed)
+        duration = fitted.duration
+        if fitted.duration_needed is not None:
+            why = (f" (the tones need {fitted.duration_needed:.0f} s by {profile.draw.controller}; "
+                   f"{profile.draw.duration:g} s if that fits, else {profile.draw.max_duration:g} s)")
     result = Comparison(out=out, rows=[])
     for name in planners:
         dyn = _dynamics_for(name, profile)
@@ -139,7 +149,7 @@ def compare(image, robot: str | Path = "canvas", planners=DEFAULT_PLANNERS, *, o
         result.metric_curves[name] = (t, eps)
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.json").write_text(json.dumps(result.rows, indent=1, default=float) + "\n")
-    title = f"{image.name} on {profile.name}, {duration or profile.draw.duration:g} s each, K = {K}"
+    title = f"{image.name} on {profile.name}, {duration or profile.draw.duration:g} s each{why}, K = {K}"
     (out / "compare.md").write_text(f"# {title}\n\n" + table_markdown(result.rows))
     return result
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -22,7 +22,7 @@ from .run import MAX_STEPS, Run, RunDir, Settings, Summary, likeness, uniform_pa
 from .target import Target, load_image, load_sample, render_text
 
 # likeness, uniform_path and MAX_STEPS live in ergoframe.run; they stay importable from here.
-__all__ = ["draw", "Result", "likeness", "uniform_path", "MAX_STEPS", "write_contract"]
+__all__ = ["draw", "Result", "fitted_settings", "likeness", "uniform_path", "MAX_STEPS", "write_contract"]
 
 
 @dataclass
@@ -142,12 +142,62 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
         return draw_pens(profile, s, pens=pens, separation=separation, image=image, text=text, sample=sample,
                          contrast=contrast, backend_params=backend_params, out=out, overwrite=overwrite,
                          progress=progress, feedback_asked=feedback is not None)
+    if duration is None:  # the profile's duration, which may follow the target (draw.max_duration)
+        s = s.replace(duration_range=profile.draw.duration_range)
     grey, source = _choose_source(profile, image, text, sample)
     target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit,
                               detail=s.detail)
 
     return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey,
                  feedback_asked=feedback is not None)
+
+
+def fitted_settings(robot: str | Path, *, image=None, text=None, sample=None, contrast=None,
+                    coefficients=None, seed=None) -> Settings:
+    """The settings ``draw(robot, image=…)`` plans with by the profile's defaults, its duration
+    fitted to the image (``draw.max_duration``): the time ``compare`` gives every planner."""
+    profile = load_profile(robot)
+    s = Settings.resolve(profile.draw, duration=None, dt=None, coefficients=coefficients, controller=None,
+                         dynamics=None, seed=seed, fit=None, feedback=None, ink=None, detail=None)
+    s = _fit_dynamics(profile, s).replace(duration_range=profile.draw.duration_range)
+    if s.duration_range is None:
+        return s
+    grey, source = _choose_source(profile, image, text, sample)
+    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit,
+                              detail=s.detail)
+    dyn = build("dynamics", s.dynamics, profile)
+    ctl = build("controller", s.controller, profile)
+    problem = _problem(profile, s, target, dyn, registry.load("controller", s.controller),
+                       Pen.of(profile) if s.ink else None)
+    return fit_duration(s, ctl, problem, dyn)[0]
+
+
+def fit_duration(s: Settings, ctl, problem: Problem, dyn) -> tuple[Settings, Problem]:
+    """With ``s.duration_range`` (a profile's duration and max_duration): the profile's duration
+    if the controller says the target's tones fit in it (Controller.time_needed), else
+    max_duration; unchanged without a range. All of the longer time, not just the need: a photo
+    given barely its tones' time lays its broad tones unfaded but not yet its small dark features
+    (docs/photos.md, section 8). A controller that does not say keeps the profile's duration, and
+    the run records it as exact."""
+    if s.duration_range is None:
+        return s, problem
+    need = ctl.time_needed(problem, dyn)
+    if need is None or not np.isfinite(need):
+        return s.replace(duration_range=None), problem
+    lo, hi = s.duration_range
+    duration = lo if need <= lo else hi
+    s = s.replace(duration=duration, duration_needed=float(need))
+    return s, replace(problem, duration=duration)
+
+
+def _problem(profile, s: Settings, target, dyn, ctl_cls, pen: Pen | None) -> Problem:
+    """The problem the controller plans: the target's φ_k on the canvas at the settings' K, from
+    the profile's start, with the pen as the ink model sees it (with_pen)."""
+    basis = Basis(s.coefficients, profile.size)
+    start = np.asarray(profile.draw.start, dtype=float) * np.asarray(profile.size)
+    problem = Problem(basis=basis, phik=target.phi_k(basis), duration=s.duration, dt=s.dt,
+                      x0=dyn.initial_state(start), seed=s.seed, target=target.density)
+    return with_pen(problem, ctl_cls, pen)
 
 
 def feedback_settings(s: Settings, ctl_cls, asked: bool) -> Settings:
@@ -204,14 +254,10 @@ def _draw(profile, s: Settings, source, target, backend_params, out, overwrite, 
     backend = build("backend", profile.backend.name, profile, backend_params,
                     overrides_source=param("backend_params"))
 
-    basis = Basis(s.coefficients, profile.size)
-    phik = target.phi_k(basis)
-    start = np.asarray(profile.draw.start, dtype=float) * np.asarray(profile.size)
-    problem = Problem(basis=basis, phik=phik, duration=s.duration, dt=s.dt,
-                      x0=dyn.initial_state(start), seed=s.seed, target=target.density)
-    pen = Pen.of(profile) if s.ink else None
     s = feedback_settings(s, ctl_cls, feedback_asked)
-    problem = with_pen(problem, ctl_cls, pen)
+    pen = Pen.of(profile) if s.ink else None
+    problem = _problem(profile, s, target, dyn, ctl_cls, pen)
+    s, problem = fit_duration(s, ctl, problem, dyn)
     job = Job(profile=profile, target=target, problem=problem, controller=s.controller,
               dynamics=dyn, seed=s.seed)
 

@@ -69,7 +69,8 @@ def export(run_dir: str | Path, robot: str | Path, out: str | Path | None = None
 
     # The run's settings, over the span of its executed path (a backend may retime the plan).
     try:  # validated like the run's own settings: a tampered t column is not a duration
-        settings = Settings.model_validate({**run.settings.model_dump(), "duration": float(t[-1])})
+        settings = Settings.model_validate({**run.settings.model_dump(), "duration": float(t[-1]),
+                                            "duration_range": None})  # the executed span, not a plan's range
     except ValidationError as exc:
         raise InputError(f"{run.path / 'trajectory.csv'}: the path spans {float(t[-1]):.4g} s, which is not a "
                          f"drawing's duration ({_user_error(Settings, exc).render()})") from None

@@ -381,6 +381,13 @@ class Controller(Plugin):
         """None if the controller can plan for this dynamics model, else why not."""
         return None
 
+    def time_needed(self, problem: Problem, dynamics: Dynamics) -> float | None:
+        """Seconds of drawing this controller needs to lay all of the target's tones, for a
+        profile whose duration follows the target (``draw.max_duration``); None (the default):
+        it does not say, and the duration stays the profile's. ``problem`` is as ``plan`` gets
+        it, at the profile's duration."""
+        return None
+
     @abstractmethod
     def plan(self, problem: Problem, dynamics: Dynamics,
              progress: Callable[[float], None] | None = None) -> Plan:

@@ -129,6 +129,10 @@ class DrawDefaults(_Strict):
     controller: str = "cfec"
     dynamics: str = "single_integrator"
     duration: float = Field(60.0, gt=0, le=MAX_DURATION, allow_inf_nan=False, description="seconds of drawing")
+    max_duration: float | None = Field(None, gt=0, le=MAX_DURATION, allow_inf_nan=False, description=(
+        "when set, a drawing whose duration is not given and whose tones need more time than duration "
+        "(the controller says how much) is drawn for this long instead: a dark photo gets more time; "
+        "a duration the caller gives is exact. None: duration is exact"))
     dt: float = _ranged(*DT_RANGE, "control period, seconds", 0.01)
     coefficients: int = Field(20, ge=1, le=MAX_COEFFICIENTS, description="K per axis")
     sample: str = "portrait"
@@ -156,7 +160,19 @@ class DrawDefaults(_Strict):
             raise ValueError(f"dt ({self.dt:g} s) must not exceed duration ({self.duration:g} s)")
         if self.duration / self.dt > MAX_STEPS:
             raise ValueError(f"duration / dt is {self.duration / self.dt:.3g} steps; at most {MAX_STEPS:,}")
+        if self.max_duration is not None:
+            if self.max_duration < self.duration:
+                raise ValueError(f"max_duration ({self.max_duration:g} s) must not be less than duration "
+                                 f"({self.duration:g} s)")
+            if self.max_duration / self.dt > MAX_STEPS:
+                raise ValueError(f"max_duration / dt is {self.max_duration / self.dt:.3g} steps; "
+                                 f"at most {MAX_STEPS:,}")
         return self
+
+    @property
+    def duration_range(self) -> list[float] | None:
+        """[duration, max_duration] when the target's need chooses between them, else None."""
+        return None if self.max_duration is None else [self.duration, self.max_duration]
 
     @field_validator("fit")
     @classmethod

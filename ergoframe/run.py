@@ -66,7 +66,7 @@ def _q(description: str, unit: str, default: Any = ..., **kw) -> Any:
 
 # -- models --------------------------------------------------------------------------------
 FEEDBACKS = ("none", "computed", "camera")
-LATER_KEYS = ("ink", "feedback", "detail")  # keys a summary of this schema version may lack (their defaults apply)
+LATER_KEYS = ("ink", "feedback", "detail", "duration_range", "duration_needed")  # keys a summary of this schema version may lack (their defaults apply)
 
 
 class Settings(BaseModel):
@@ -81,6 +81,15 @@ class Settings(BaseModel):
     controller: str = _q("controller plugin (registry name)", "-")
     dynamics: str = _q("dynamics plugin (registry name)", "-")
     duration: float = _q("seconds of drawing", "s", gt=0, le=MAX_DURATION, allow_inf_nan=False)
+    duration_range: list[float] | None = _q(
+        "the two durations the target's need chose between (the profile's duration and max_duration): "
+        "duration is the first if duration_needed is at most it, else the second; null: the "
+        "duration was exact (given, the profile has no max_duration, or the controller does not say what "
+        "its tones need)", "s", None,
+        min_length=2, max_length=2)
+    duration_needed: float | None = _q(
+        "the drawing time the controller said the target's tones need (Controller.time_needed), when the "
+        "duration followed it; null otherwise", "s", None, ge=0, allow_inf_nan=False)
     dt: float = _q("control period", "s", ge=DT_RANGE[0], le=DT_RANGE[1], allow_inf_nan=False)
     coefficients: int = _q("K, Fourier coefficients per axis", "1", ge=1, le=MAX_COEFFICIENTS)
     seed: int = _q("random seed (the start direction)", "1", ge=0, le=MAX_SEED)
@@ -121,7 +130,19 @@ class Settings(BaseModel):
             raise UsageError(f"{param('duration')} / {param('dt')} is {self.duration / self.dt:.3g} steps; "
                              f"at most {MAX_STEPS:,} are allowed: raise {param('dt')} or shorten "
                              f"{param('duration')}")
+        if self.duration_range is not None:
+            lo, hi = self.duration_range
+            if not 0 < lo <= self.duration <= hi:
+                raise UsageError(f"{param('duration')} ({self.duration:g} s) is outside its range "
+                                 f"[{lo:g}, {hi:g}] s")
         return self
+
+    def replace(self, **update: Any) -> "Settings":
+        """A copy with ``update``, validated (a bad value is a UsageError naming its parameter)."""
+        try:
+            return type(self).model_validate({**self.model_dump(), **update})
+        except ValidationError as exc:
+            raise _user_error(type(self), exc) from None
 
     @classmethod
     def resolve(cls, defaults: Any, **given: Any) -> "Settings":
@@ -705,6 +726,8 @@ def write_contract(run: RunDir, job, plan, ex, settings: Settings, plan_seconds:
         "dynamics": settings.dynamics,
         "source": target.source,
         "duration": settings.duration,
+        "duration_range": settings.duration_range,
+        "duration_needed": settings.duration_needed,
         "dt": settings.dt,
         "coefficients": basis.K,
         "canvas": {"width": size[0], "height": size[1]},

@@ -39,6 +39,7 @@ draw:
   controller: cfec
   dynamics: double_integrator
   duration: 240
+  max_duration: 480         # a photo whose tones need more than 240 s gets 480 s: docs/photos.md, section 8
   dt: 0.01
   coefficients: 80
   sample: portrait

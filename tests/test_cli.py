@@ -117,6 +117,7 @@ def _bad_inputs(tmp_path):
     (tmp_path / "unknownkey.yaml").write_text(canvas + "colour: red\n")
     (tmp_path / "notyaml.yaml").write_text("name: [unclosed\n")
     (tmp_path / "stall.yaml").write_text(canvas + "controllers: {cfec: {pen_up_weight: 0}}\n")  # a blank drawing
+    (tmp_path / "shortcap.yaml").write_text(canvas.replace("duration: 120", "duration: 120\n  max_duration: 60"))
     return [
         # (arguments, exit code, words the message must contain)
         (["--image", tmp_path / "missing.png"], 1, ["missing.png", "no such image file"]),
@@ -131,6 +132,7 @@ def _bad_inputs(tmp_path):
         (["--robot", tmp_path / "unknownkey.yaml"], 1, ["unknownkey.yaml", "'colour'", "not a known field"]),
         (["--robot", tmp_path / "notyaml.yaml"], 1, ["notyaml.yaml", "not valid YAML"]),
         (["--robot", tmp_path / "stall.yaml"], 1, ["pen_up_weight", "greater than 0", "0"]),
+        (["--robot", tmp_path / "shortcap.yaml"], 1, ["shortcap.yaml", "max_duration (60 s)", "duration (120 s)"]),
         (["--robot", tmp_path / "nofile.yaml"], 1, ["nofile.yaml", "no such robot profile"]),
         (["--duration", "0"], 2, ["--duration", "> 0", "Got 0"]),
         (["--duration", "-5"], 2, ["--duration", "> 0"]),

@@ -123,6 +123,20 @@ class CFEC(Controller):
         return Plan(t=problem.times, x=x, u=us, pen=xs[:, :2].copy(), info={"order": order})
 
     # -- ink-true --------------------------------------------------------------------------
+    def _ink_per_second(self, dynamics, pen, grid) -> float:
+        """The coverage (summed over the ink grid) asked for per second of drawing: what the pen
+        lays pen-down at full speed, times ink_budget."""
+        speed = dynamics.u_max if dynamics.integrator_order == 1 else self.params.pen_speed
+        return float(speed) * pen.width / grid.cell_area * self.params.ink_budget
+
+    def time_needed(self, problem, dynamics):
+        """The duration whose ink budget lays every tone at ``darkest`` (nothing lowered or faded)."""
+        if problem.ink is None or problem.target is None:
+            return None
+        grid = InkGrid(problem.basis.size, problem.ink.width)
+        density = np.clip(grid.resample(problem.target), 0.0, 1.0)
+        return float(coverage(self.params.darkest * density).sum()) / self._ink_per_second(dynamics, problem.ink, grid)
+
     def _plan_ink(self, problem, dynamics, progress=None):
         p, pen = self.params, problem.ink
         if p.pen_up_owed > p.pen_down_owed:
@@ -140,8 +154,7 @@ class CFEC(Controller):
         # Ask for no more ink than the time can lay (pen-down at full speed throughout): the
         # darkest tone is lowered (after fading the broad tones, with flatten) until the coverage
         # asked for fits that budget, so the dark half does not eat all the time.
-        budget = float(dynamics.u_max if order == 1 else p.pen_speed) * problem.duration * pen.width \
-            / grid.cell_area * p.ink_budget
+        budget = self._ink_per_second(dynamics, pen, grid) * problem.duration
         one_line = grid.per_m * np.sqrt(grid.cell_area)
         hi, lo = p.pen_down_owed * one_line, p.pen_up_owed * one_line
         # ... but the darkest part always asks for the pen (a short drawing draws it first)
