@@ -224,12 +224,13 @@ def fit_budget(density: np.ndarray, darkest: float, budget: float, floor: float 
         def fade(gamma):
             return flattened(density, gamma, flatten, b)
 
-        lo, hi = 0.0, 1.0
-        if total(darkest, fade(1.0)) <= budget:
+        lo, hi, faded = 0.0, 1.0, fade(1.0)
+        if total(darkest, faded) <= budget:
             for _ in range(20):
                 mid = 0.5 * (lo + hi)
                 lo, hi = (lo, mid) if total(darkest, fade(mid)) <= budget else (mid, hi)
-        density = fade(hi)
+            faded = fade(hi)
+        density = faded
         if total(darkest, density) <= budget:
             return coverage(darkest * density)
     lo, hi = 0.0, darkest
