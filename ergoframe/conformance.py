@@ -392,14 +392,30 @@ except ErgoframeError as exc:
 """
 
 
+def _catches(pid: int, sig: int) -> bool | None:
+    """Whether process ``pid`` has a handler of its own for ``sig`` (/proc's SigCgt mask); None
+    where the system does not say."""
+    from pathlib import Path
+
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    for line in status.splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
+    return None
+
+
 def _stop_mid_stream(robot: str, params: dict, delays=(4.0, 8.0, 14.0), timeout: float = 120.0) -> None:
-    """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its run
-    directory is being written (planning is over) and a moment has passed. The backend must
-    stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing left
-    behind. A signal that came before the stream began (SIGTERM's default: the child is
-    killed; the IK and timing of a loaded machine took longer) is tried again a little later.
-    The first try waits 4 s: at 2.5 s three of the five arm profiles were still planning, and
-    each retry cost a new child (~12 s a check instead of ~5)."""
+    """A drawing of 10 s paced like the robot, in a child process; SIGTERM once its stream has
+    begun: as soon as the child catches SIGTERM (the stream's handlers; Linux's /proc says), or
+    where that cannot be seen, ``delay`` after its run directory is being written. The backend
+    must stop the stream safely: exit 128 + 15 and a one-line reason naming the stream, nothing
+    left behind. A signal that came before the stream began or after it ended (SIGTERM's
+    default: the child is killed) is tried again with a new child and the next delay. The
+    fixed first delay was 4 s: at 2.5 s three of the five arm profiles were still planning, and
+    on a loaded machine baxter_sim still needed a retry (~15 s a check instead of ~6)."""
     import json
     import signal
     import subprocess
@@ -417,7 +433,14 @@ def _stop_mid_stream(robot: str, params: dict, delays=(4.0, 8.0, 14.0), timeout:
                 assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
                 assert time.monotonic() - t0 < timeout, "the run never started executing"
                 time.sleep(0.05)
-            time.sleep(delay)  # into the stream
+            # Into the stream: where the OS says which signals the child catches (Linux), as soon
+            # as it catches SIGTERM (the stream's handlers are in); elsewhere after ``delay``.
+            while (caught := _catches(p.pid, signal.SIGTERM)) is False:
+                assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
+                assert time.monotonic() - t0 < timeout, "the stream never began"
+                time.sleep(0.02)
+            if caught is None:
+                time.sleep(delay)
             assert p.poll() is None, f"the run ended before it was stopped: {p.communicate()[1][-500:]}"
             p.send_signal(signal.SIGTERM)
             _, err = p.communicate(timeout=60)

@@ -361,5 +361,6 @@ def test_a_replan_ruckigs_solver_fails_on_arrives_a_tick_later_within_the_limits
                             lambda k, phase: None, np.zeros(2, int), StopRequest())
     q, qd, qdd, jerk = cols.arrays()
     assert ticks >= 2 and np.abs(q[-1] - goal).max() < 1e-9 and np.abs(qd[-1]).max() < 1e-9
+    assert streamer.late_replans >= 1  # reported as summary.json's ruckig_late_replans
     assert (np.abs(qd) <= limits.velocity + 1e-9).all() and (np.abs(qdd) <= limits.acceleration + 1e-9).all()
     assert (np.abs(jerk[1:]) <= limits.jerk * (1 + 1e-6)).all()

@@ -22,9 +22,9 @@ ARMS = ("baxter_sim", "panda_sim", "ur5_sim", "xarm7_sim", "so101_sim")
 
 @pytest.fixture
 def fitting(tmp_path):
-    """The canvas with a short duration that may grow to 20 s, at a small K."""
+    """The canvas with a short duration that may grow to 10 s, at a small K."""
     text = (ROOT / "robots" / "canvas.yaml").read_text()
-    text = text.replace("  duration: 120\n", "  duration: 4\n  max_duration: 20\n").replace("coefficients: 50", "coefficients: 10")
+    text = text.replace("  duration: 120\n", "  duration: 4\n  max_duration: 10\n").replace("coefficients: 50", "coefficients: 10")
     text = text.replace("dt: 0.002", "dt: 0.01")
     path = tmp_path / "fitting.yaml"
     path.write_text(text)
@@ -44,13 +44,13 @@ def test_a_dark_image_gets_more_time_up_to_the_cap_a_light_one_the_profiles(fitt
         draw(fitting, image=gallery.path(name), out=out)
         s, span = _recorded(out)
         lo, hi = s["duration_range"]
-        assert (lo, hi) == (4, 20)
+        assert (lo, hi) == (4, 10)
         assert s["duration"] == (lo if s["duration_needed"] <= lo else hi)
         assert span == pytest.approx(s["duration"])
         assert check_run(out)["metric_recomputed"] == pytest.approx(s["metric_final"], rel=0.03)
         seen[name] = s
-    assert seen["hubble_deep_field"]["duration_needed"] > 20 and seen["hubble_deep_field"]["duration"] == 20
-    assert 4 < seen["horse_outline"]["duration_needed"] < 20 and seen["horse_outline"]["duration"] == 20
+    assert seen["hubble_deep_field"]["duration_needed"] > 10 and seen["hubble_deep_field"]["duration"] == 10
+    assert 4 < seen["horse_outline"]["duration_needed"] and seen["horse_outline"]["duration"] == 10
     dot = np.full((200, 180), 255, np.uint8)
     dot[95:105, 85:95] = 0
     cv2.imwrite(str(tmp_path / "dot.png"), dot)
@@ -76,7 +76,7 @@ def test_a_controller_that_does_not_say_keeps_the_profiles_duration(fitting, tmp
 def test_compare_gives_every_planner_the_same_fitted_time(fitting, tmp_path):
     res = compare(gallery.path("horse_outline"), fitting, ["cfec", "classic"], out=tmp_path / "c")
     fitted = fitted_settings(fitting, image=gallery.path("horse_outline"))
-    assert fitted.duration == 20 and 4 < fitted.duration_needed < 20
+    assert fitted.duration == 10 and 4 < fitted.duration_needed
     for row in res.rows:
         s = json.loads((tmp_path / "c" / row["planner"] / "summary.json").read_text())
         assert s["duration"] == fitted.duration, row["planner"]

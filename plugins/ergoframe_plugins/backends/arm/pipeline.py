@@ -154,6 +154,7 @@ def motion_summary(motion: Motion, ev: dict[str, Any], res: StreamResult) -> dic
         "board_pose": motion.board.T.tolist(),
         "phase_seconds": motion.info["phase_seconds"],
         "stream_seconds": float(res.t[-1]),
+        "ruckig_late_replans": res.late_replans,
         "strokes": motion.info["strokes"],
         "pen_lifts": motion.info["pen_lifts"],
     }

@@ -101,6 +101,7 @@ class StreamResult:
     stopped: str | None = None
     stop_tick: int | None = None
     transport_errors: list[str] = field(default_factory=list)
+    late_replans: int = 0  # re-plans Ruckig's solver failed on, solved a tick or more later
 
     def phase_mask(self, name: str) -> np.ndarray:
         return self.phase == PHASES.index(name)
@@ -122,6 +123,7 @@ class Streamer:
         self.dt = float(dt)
         self.L = max(1, int(round(lookahead / dt)))
         self.m = max(1, min(self.L, int(round(replan / dt))))
+        self.late_replans = 0  # of the current run (_update)
 
     def _input(self):
         rk, lim = self.rk, self.limits
@@ -143,6 +145,7 @@ class Streamer:
         lift from a standstill posture."""
         rk = self.rk
         stop = stop or StopRequest()
+        self.late_replans = 0
         n = len(self.limits.lower)
         otg = rk.Ruckig(n, self.dt)
         inp = self._input()
@@ -184,7 +187,8 @@ class Streamer:
         t = np.arange(len(cols)) * self.dt
         q, qd, qdd, jk = cols.arrays()
         return StreamResult(t=t, q=q, qd=qd, qdd=qdd, jerk=jk, phase=np.asarray(phase, int), s=np.asarray(s, float),
-                            stopped=stop.reason, stop_tick=stop_tick, transport_errors=errors)
+                            stopped=stop.reason, stop_tick=stop_tick, transport_errors=errors,
+                            late_replans=self.late_replans)
 
     def _brake(self, otg, inp, out, cols: "_Columns", deliver) -> int:
         """From the last command to standstill: velocity interface, zero target, the full
@@ -237,6 +241,7 @@ class Streamer:
                     raise
                 continue
             if np.isfinite([out.new_position, out.new_velocity, out.new_acceleration]).all():
+                self.late_replans += 1 if late else 0
                 return res, otg
         raise self.rk.RuckigError(f"[ruckig] a non-finite command {_LATE_TICKS} ticks late")
 

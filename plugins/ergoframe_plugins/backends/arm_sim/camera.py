@@ -285,4 +285,5 @@ def _concatenate(results: list[StreamResult], dt: float) -> StreamResult:
     cat = {k: np.concatenate([getattr(r, k) for r in results]) for k in ("q", "qd", "qdd", "phase", "s")}
     jerk = np.zeros_like(cat["qdd"])
     jerk[1:] = np.diff(cat["qdd"], axis=0) / dt
-    return StreamResult(t=np.arange(len(cat["q"])) * dt, jerk=jerk, **cat)
+    return StreamResult(t=np.arange(len(cat["q"])) * dt, jerk=jerk, **cat,
+                        late_replans=sum(r.late_replans for r in results))
