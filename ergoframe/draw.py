@@ -52,6 +52,13 @@ def _choose_source(profile: Profile, image, text, sample) -> tuple[np.ndarray, s
     return load_sample(name), f"sample:{name}"
 
 
+def _target(profile: Profile, s: Settings, image, text, sample, contrast) -> tuple[np.ndarray, str, Target]:
+    """The grey image the user gave, its name, and the target made from it on this canvas."""
+    grey, source = _choose_source(profile, image, text, sample)
+    return grey, source, Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast,
+                                          fit=s.fit, detail=s.detail)
+
+
 def compatible_controllers(dynamics) -> list[str]:
     ok = []
     for name, spec in registry.specs("controller").items():
@@ -144,9 +151,7 @@ def draw(robot: str | Path = "canvas", *, image=None, text=None, sample=None, co
                          progress=progress, feedback_asked=feedback is not None)
     if duration is None:  # the profile's duration, which may follow the target (draw.max_duration)
         s = s.replace(duration_range=profile.draw.duration_range)
-    grey, source = _choose_source(profile, image, text, sample)
-    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit,
-                              detail=s.detail)
+    grey, source, target = _target(profile, s, image, text, sample, contrast)
 
     return _draw(profile, s, source, target, backend_params, out, overwrite, progress, original=grey,
                  feedback_asked=feedback is not None)
@@ -162,9 +167,7 @@ def fitted_settings(robot: str | Path, *, image=None, text=None, sample=None, co
     s = _fit_dynamics(profile, s).replace(duration_range=profile.draw.duration_range)
     if s.duration_range is None:
         return s
-    grey, source = _choose_source(profile, image, text, sample)
-    target = Target.from_grey(grey, profile.size, source, contrast or profile.draw.contrast, fit=s.fit,
-                              detail=s.detail)
+    target = _target(profile, s, image, text, sample, contrast)[2]
     dyn = build("dynamics", s.dynamics, profile)
     ctl = build("controller", s.controller, profile)
     problem = _problem(profile, s, target, dyn, registry.load("controller", s.controller),
