@@ -34,6 +34,12 @@ CHUNKS = 50  # progress granularity
 CHUNK_WORK = 2e7
 
 
+def _ink_density(problem):
+    """The ink grid for the problem's pen and the target's density on it, in [0, 1]."""
+    grid = InkGrid(problem.basis.size, problem.ink.width)
+    return grid, np.clip(grid.resample(problem.target), 0.0, 1.0)
+
+
 class CFEC(Controller):
     """Closed-form ergodic control for ṗ = u (first order) and p̈ = u (second order)."""
 
@@ -133,8 +139,7 @@ class CFEC(Controller):
         """The duration whose ink budget lays every tone at ``darkest`` (nothing lowered or faded)."""
         if problem.ink is None or problem.target is None:
             return None
-        grid = InkGrid(problem.basis.size, problem.ink.width)
-        density = np.clip(grid.resample(problem.target), 0.0, 1.0)
+        grid, density = _ink_density(problem)
         return float(coverage(self.params.darkest * density).sum()) / self._ink_per_second(dynamics, problem.ink, grid)
 
     def _plan_ink(self, problem, dynamics, progress=None):
@@ -149,8 +154,7 @@ class CFEC(Controller):
         Lx, Ly = basis.size
         N, dt = problem.steps, problem.dt
         K = basis.K
-        grid = InkGrid(basis.size, pen.width)
-        density = np.clip(grid.resample(problem.target), 0.0, 1.0)
+        grid, density = _ink_density(problem)
         # Ask for no more ink than the time can lay (pen-down at full speed throughout): the
         # darkest tone is lowered (after fading the broad tones, with flatten) until the coverage
         # asked for fits that budget, so the dark half does not eat all the time.

@@ -241,7 +241,8 @@ class Streamer:
                     raise
                 continue
             if np.isfinite([out.new_position, out.new_velocity, out.new_acceleration]).all():
-                self.late_replans += 1 if late else 0
+                if late:
+                    self.late_replans += 1
                 return res, otg
         raise self.rk.RuckigError(f"[ruckig] a non-finite command {_LATE_TICKS} ticks late")
 
