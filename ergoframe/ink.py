@@ -106,7 +106,8 @@ class LiftRule:
     at least ``pen_down_owed`` lines' worth, up again below ``pen_up_owed`` (hysteresis); the
     target asks for tone ``darkest`` at its darkest (lowered to what the path can lay); strokes
     shorter than ``min_stroke`` (m) are dropped and pen-up stretches shorter than ``min_gap`` or
-    ``lift_gap`` lift lengths are drawn through; ``flatten``: the blur (share of the width) by
+    ``lift_gap`` lift lengths are drawn through, unless they cross target whose tone is lighter
+    than ``through_tone`` (0: only white paper); ``flatten``: the blur (share of the width) by
     which broad tones fade first when the time cannot lay them all (:func:`fit_budget`; 0, off:
     it trades the drawing's ε for its features, which the arm profiles choose).
     CFEC's parameters of the same names default to these; :func:`lift_along` applies them to a
@@ -118,6 +119,7 @@ class LiftRule:
     min_stroke: float = 0.002
     min_gap: float = 0.001
     lift_gap: float = 0.25
+    through_tone: float = 0.0
     flatten: float = 0.0
 
 
@@ -245,10 +247,10 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2]))
 
 
-def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -> int:
+def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False, light=0.0) -> int:
     """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
-    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross white target,
-    then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
+    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross target asking for
+    at most ``light`` coverage (0: white), then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
     and is left alone (unless ``final``); returns where it starts (the new commit point)."""
     if b - a < 2:
         return a
@@ -262,7 +264,7 @@ def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False) -
         x, y = xs[a + i : a + j, 0], xs[a + i : a + j, 1]
         c = np.clip((x / Lx * W).astype(int), 0, W - 1)
         r = np.clip(((Ly - y) / Ly * H).astype(int), 0, H - 1)
-        return bool((want[r, c] <= 0).any())
+        return bool((want[r, c] <= light).any())
 
     # a first run that goes on from before a was committed as it is: left alone
     keep = int(np.argmax(d != d[0])) if (a > 0 and down[a - 1] == d[0]) and (d != d[0]).any() else 0
@@ -308,7 +310,7 @@ def lift_along(plan: Plan, target: np.ndarray, size, pen: Pen, rule: LiftRule = 
     down[0] = want[min(H - 1, max(0, int((Ly - P[0, 1]) / Ly * H))), min(W - 1, max(0, int(P[0, 0] / Lx * W)))] >= hi
     lift_run(want, grid.cov, P, down, hi, lo, Lx, Ly, grid.per_m)
     tidy_strokes(down, P, 0, len(P), want, grid, rule.min_stroke, max(rule.min_gap, rule.lift_gap * pen.lift_length),
-                 final=True)
+                 final=True, light=float(coverage(rule.through_tone)))
     strokes = len(_runs(down))
     info = {**plan.info, "lifted_after_planning": True, "lift_rule": asdict(rule), "strokes": strokes,
             "pen_lifts": max(0, strokes - 1)}

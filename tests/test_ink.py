@@ -276,6 +276,50 @@ def test_lift_along_follows_the_owed_ink_with_hysteresis_and_the_lift_cost():
     assert (np.diff(dear.astype(int)) == 1).sum() < (np.diff(down.astype(int)) == 1).sum()
 
 
+def test_a_short_gap_over_light_target_is_lifted_over_from_through_tone():
+    """A dear lift draws a short gap through, but not where the target is lighter than
+    ``through_tone``: there a line would be a dark stroke across light paper."""
+    size = (0.1, 0.1)
+    target = np.full((100, 100), 0.2)  # light grey paper: a gap over it is not white
+    target[:, 40:60] = 1.0
+    x = 0.05 + 0.045 * np.sin(np.linspace(0, 40 * np.pi, 8001))
+    y = np.linspace(0.01, 0.09, 8001)
+    plan = Plan(t=np.arange(8001) * 0.01, x=np.c_[x, y], u=np.zeros((8001, 2)), pen=np.c_[x, y])
+    pen = Pen(width=0.0005, lift_length=0.5)
+    off_band = (x < 0.039) | (x > 0.061)
+    through = lift_along(plan, target, size, pen, LiftRule(flatten=0.0)).pen_down
+    assert through[off_band].mean() > 0.5  # drawn through the light grey
+    lifted = lift_along(plan, target, size, pen, LiftRule(flatten=0.0, through_tone=0.3)).pen_down
+    assert not lifted[off_band].any()  # tone asked there ≈ 0.85 · 0.2 < 0.3: lifted over
+    kept = lift_along(plan, target, size, pen, LiftRule(flatten=0.0, through_tone=0.1)).pen_down
+    assert np.array_equal(kept, through)  # darker than 0.1 all along: drawn through as before
+
+
+def test_cfec_lifts_over_light_gaps_between_features_with_through_tone():
+    """Two dark bars 6 mm apart on light grey, a lift as dear as 5 cm of drawing: with
+    through_tone 0 CFEC draws across the grey between them, with 0.3 it lifts."""
+    H = W = 200  # 5 × 5 cm canvas, 0.25 mm a pixel
+    img = np.full((H, W), 0.85)  # light grey paper
+    img[60:140, 70:88] = 0.0
+    img[60:140, 112:130] = 0.0
+    tgt = Target.from_grey(img, SIZE, "bars", contrast="none")
+    prof = load_profile("canvas")
+    dyn = build("dynamics", "single_integrator", prof)
+    basis = Basis(30, SIZE)
+
+    def grey_ink(through_tone):
+        ctl = build("controller", "cfec", prof, {"through_tone": through_tone})
+        pb = Problem(basis=basis, phik=tgt.phi_k(basis), duration=20.0, dt=0.002,
+                     x0=dyn.initial_state(np.array([0.025, 0.025])), target=tgt.density,
+                     ink=Pen(width=0.0005, lift_length=0.05))
+        plan = ctl.plan(pb, dyn)
+        dark = ink_darkness(plan.pen, plan.pen_down, SIZE, 0.0005, W)
+        return float(dark[65:135, 92:108].mean())  # between the bars, 1 mm clear of them
+
+    before, after = grey_ink(0.0), grey_ink(0.3)
+    assert before > 0.2 and after < 0.05, (before, after)  # measured 0.47 and 0.0
+
+
 def test_feedback_errors_are_one_line(run_cli, tmp_path):
     code, out, err = run_cli("draw", "--text", "N", "--duration", "1", "--feedback", "camera",
                              "--out", tmp_path / "c")

@@ -76,6 +76,9 @@ class CFEC(Controller):
         lift_gap: float = Field(LIFTS.lift_gap, ge=0, description=(
             "ink: pen-up stretches shorter than this many of the pen's lift lengths are drawn through "
             "(1: a lift must spare as much path as the machine draws in its time)"))
+        through_tone: float = Field(LIFTS.through_tone, ge=0, lt=1, description=(
+            "ink: a short pen-up stretch is drawn through only where the target is darker than this "
+            "tone all along (0: anything but white paper); lighter target is lifted over"))
         flatten: float = Field(LIFTS.flatten, ge=0, le=0.5, description=(
             "ink: when the time cannot lay every tone, the broad ones fade first: the target less "
             "its blur at this share of the width, as much as the budget needs (0: all tones pale alike; "
@@ -195,6 +198,7 @@ class CFEC(Controller):
         # times the pen-up travel's at the machine's speed. Strokes only need min_stroke: what
         # they draw is still owed.
         stroke_min, gap_min = p.min_stroke, max(p.min_gap, p.lift_gap * lift)
+        light = float(coverage(p.through_tone))
         period = max(1, int(round(p.replan_period / dt)))
         scale = grid.cell_area / (v_nom * pen.width)  # coverage·area → pen-down seconds
         committed, replans, done_at = 0, 0, None
@@ -211,7 +215,8 @@ class CFEC(Controller):
                 xs[i1] = state
             t1 = time.perf_counter()
             last = N + 1 if i1 == N + 1 else i1
-            commit = tidy_strokes(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1)
+            commit = tidy_strokes(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1,
+                                  light=light)
             if problem.observe is not None:
                 dark = np.asarray(problem.observe(plan, commit), dtype=float)
                 cov[:] = coverage(grid.resample(dark))  # what is on the paper, as coverage
