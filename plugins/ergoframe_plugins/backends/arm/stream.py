@@ -10,6 +10,7 @@ decelerates to standstill within the limits, then the pen is lifted off the boar
 """
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
@@ -225,10 +226,11 @@ class Streamer:
         return ph, len(cols) - n0
 
     def _update(self, otg, inp, out):
-        """``otg.update(inp, out)`` and the Ruckig instance used. Where Ruckig's solver fails on a
-        state it should solve (rare inputs, e.g. on the final approach to rest: it raises, or
-        returns a non-finite command), a fresh instance is asked for the same target a tick later,
-        up to ``_LATE_TICKS`` ticks: the limits still hold, the arm arrives that much behind."""
+        """``otg.update(inp, out)``, the Ruckig instance used and the new command (q, q̇, q̈ as
+        lists). Where Ruckig's solver fails on a state it should solve (rare inputs, e.g. on the
+        final approach to rest: it raises, or returns a non-finite command), a fresh instance is
+        asked for the same target a tick later, up to ``_LATE_TICKS`` ticks: the limits still
+        hold, the arm arrives that much behind."""
         first = inp.minimum_duration or 0.0
         for late in range(_LATE_TICKS + 1):
             if late:
@@ -240,10 +242,13 @@ class Streamer:
                 if late == _LATE_TICKS:
                     raise
                 continue
-            if np.isfinite([out.new_position, out.new_velocity, out.new_acceleration]).all():
+            cmd = out.new_position, out.new_velocity, out.new_acceleration
+            # a NaN or an infinity anywhere makes the sum non-finite; plain floats: this runs
+            # at the re-plan rate, where numpy's per-call overhead shows
+            if math.isfinite(sum(cmd[0]) + sum(cmd[1]) + sum(cmd[2])):
                 if late:
                     self.late_replans += 1
-                return res, otg
+                return res, otg, cmd
         raise self.rk.RuckigError(f"[ruckig] a non-finite command {_LATE_TICKS} ticks late")
 
     def _track(self, otg, inp, out, q_ref, qd_ref, qdd_ref, cols: "_Columns", deliver, phases,
@@ -267,14 +272,14 @@ class Streamer:
                 inp.target_acceleration = qddl[j]
                 inp.minimum_duration = (j - k + 1) * dt if j > k - 1 else None
                 try:
-                    res, otg = self._update(otg, inp, out)
+                    res, otg, cmd = self._update(otg, inp, out)
                 except rk.RuckigError as exc:
                     if k >= M - 1 and np.abs(cols.last()[0] - last).max() < 1e-6:
                         break  # at the final rest state to rounding: done
                     stop.set(f"Ruckig failed ({str(exc).strip().splitlines()[0]})")
                     break
                 traj, k0 = out.trajectory, k
-                add(out.new_position, out.new_velocity, out.new_acceleration)
+                add(*cmd)
                 done = res != rk.Result.Working
             else:  # between re-plans: sample the current Ruckig trajectory
                 tk = (k - k0 + 1) * dt
