@@ -10,8 +10,8 @@
 # docs/photos.md, baxter_sim), K = 80 so the eyes, nose and mouth get coefficients of their own,
 # the image sharpened (draw.detail: 2) so they stand out. A pen with inertia (double integrator,
 # turn radius v²/a ≈ 13 mm) draws smooth strokes the arm can follow. The arm's limits and the ink
-# model's ~480 pen lifts (hops 1 cm off the board, at 10 cm/s near it: the simulated board is
-# exactly where the plan puts it) make it ~630 s of simulated drawing, ~26 s for the whole
+# model's ~530 pen lifts (hops 1 cm off the board, at 10 cm/s near it: the simulated board is
+# exactly where the plan puts it) make it ~690 s of simulated drawing, ~26 s for the whole
 # command on two cores.
 name: baxter_sim
 description: Rethink Baxter in a PyBullet simulation drawing with a felt-tip marker on a board (ink.png, camera.png).
@@ -77,7 +77,9 @@ controllers:
   # Aim at the tones half the time can lay, and where even that is short let the broad tones
   # fade before the features (flatten): with a line this coarse the eyes then stay dark. Both
   # trade the ink's ε for its features (chosen on the gallery: docs/photos.md, section 6).
-  # Lift over light gaps from 0.15 lift lengths (1.5 cm here, not 2.5 cm) and let pen-up travel
-  # count half in the time average, so the pen moves on from what is done: the light between
-  # the features stays clean, at ~100 more lifts (docs/photos.md, section 7).
-  cfec: {ink_budget: 0.5, flatten: 0.03, lift_gap: 0.15, pen_up_weight: 0.5}
+  # Never draw a short pen-up gap through target lighter than tone 0.3: two eyes 1.5 cm apart on
+  # a light face stay two eyes. Over darker target a gap up to 0.4 lift lengths (4 cm) is drawn
+  # through, and strokes shorter than two pen widths are not worth a lift: that gives back the
+  # lifts (docs/photos.md, section 9). Pen-up travel counts half in the time average, so the pen
+  # moves on from what is done (section 7).
+  cfec: {ink_budget: 0.5, flatten: 0.03, through_tone: 0.3, lift_gap: 0.4, min_stroke: 0.003, pen_up_weight: 0.5}

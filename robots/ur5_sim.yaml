@@ -52,6 +52,8 @@ dynamics:
   single_integrator: {}
 controllers:
   # as on baxter_sim: aim at the tones half the time can lay, broad tones fading before the
-  # features where that is short, light gaps lifted over from 0.15 lift lengths, pen-up travel
-  # counted half (docs/arms.md, "The other four arms"; docs/photos.md, sections 6 and 7)
-  cfec: {ink_budget: 0.5, flatten: 0.03, lift_gap: 0.15, pen_up_weight: 0.5}
+  # features where that is short, no short gap drawn through target lighter than tone 0.3, over
+  # darker target gaps up to 0.4 lift lengths drawn through, strokes shorter than two pen widths
+  # dropped, pen-up travel counted half (docs/arms.md, "The other four arms"; docs/photos.md,
+  # sections 6, 7 and 9)
+  cfec: {ink_budget: 0.5, flatten: 0.03, through_tone: 0.3, lift_gap: 0.4, min_stroke: 0.003, pen_up_weight: 0.5}
