@@ -250,8 +250,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False, light=0.0) -> int:
     """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
     gaps shorter than ``gap_min`` (m of path) drawn through unless they cross target asking for
-    at most ``light`` coverage (0: white), then strokes shorter than ``stroke_min`` dropped. The last run may go on in the next window
-    and is left alone (unless ``final``); returns where it starts (the new commit point)."""
+    at most ``light`` coverage (0: white), then strokes shorter than ``stroke_min`` dropped. The
+    last run may go on in the next window and is left alone (unless ``final``); returns where it
+    starts (the new commit point)."""
     if b - a < 2:
         return a
     seg = np.r_[0.0, np.hypot(*np.diff(xs[a:b, :2], axis=0).T)]
