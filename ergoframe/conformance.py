@@ -395,8 +395,6 @@ except ErgoframeError as exc:
 def _catches(pid: int, sig: int) -> bool | None:
     """Whether process ``pid`` has a handler of its own for ``sig`` (/proc's SigCgt mask); None
     where the system does not say."""
-    from pathlib import Path
-
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:

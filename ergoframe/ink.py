@@ -247,10 +247,10 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2]))
 
 
-def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False, light=0.0) -> int:
+def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False, through_tone=0.0) -> int:
     """Strokes and pen-up stretches of down[a:b] that are not worth a lift, removed in place:
-    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross target asking for
-    at most ``light`` coverage (0: white), then strokes shorter than ``stroke_min`` dropped. The
+    gaps shorter than ``gap_min`` (m of path) drawn through unless they cross target lighter than
+    ``through_tone`` (0: white), then strokes shorter than ``stroke_min`` dropped. The
     last run may go on in the next window and is left alone (unless ``final``); returns where it
     starts (the new commit point)."""
     if b - a < 2:
@@ -260,6 +260,7 @@ def tidy_strokes(down, xs, a, b, want, grid, stroke_min, gap_min, final=False, l
     d = down[a:b]
     H, W = want.shape
     Lx, Ly = grid.size
+    light = float(coverage(through_tone))  # want is coverage
 
     def white(i, j):
         x, y = xs[a + i : a + j, 0], xs[a + i : a + j, 1]
@@ -311,7 +312,7 @@ def lift_along(plan: Plan, target: np.ndarray, size, pen: Pen, rule: LiftRule = 
     down[0] = want[min(H - 1, max(0, int((Ly - P[0, 1]) / Ly * H))), min(W - 1, max(0, int(P[0, 0] / Lx * W)))] >= hi
     lift_run(want, grid.cov, P, down, hi, lo, Lx, Ly, grid.per_m)
     tidy_strokes(down, P, 0, len(P), want, grid, rule.min_stroke, max(rule.min_gap, rule.lift_gap * pen.lift_length),
-                 final=True, light=float(coverage(rule.through_tone)))
+                 final=True, through_tone=rule.through_tone)
     strokes = len(_runs(down))
     info = {**plan.info, "lifted_after_planning": True, "lift_rule": asdict(rule), "strokes": strokes,
             "pen_lifts": max(0, strokes - 1)}

@@ -198,7 +198,6 @@ class CFEC(Controller):
         # times the pen-up travel's at the machine's speed. Strokes only need min_stroke: what
         # they draw is still owed.
         stroke_min, gap_min = p.min_stroke, max(p.min_gap, p.lift_gap * lift)
-        light = float(coverage(p.through_tone))
         period = max(1, int(round(p.replan_period / dt)))
         scale = grid.cell_area / (v_nom * pen.width)  # coverage·area → pen-down seconds
         committed, replans, done_at = 0, 0, None
@@ -216,7 +215,7 @@ class CFEC(Controller):
             t1 = time.perf_counter()
             last = N + 1 if i1 == N + 1 else i1
             commit = tidy_strokes(down, xs, committed, last, want, grid, stroke_min, gap_min, final=i1 == N + 1,
-                                  light=light)
+                                  through_tone=p.through_tone)
             if problem.observe is not None:
                 dark = np.asarray(problem.observe(plan, commit), dtype=float)
                 cov[:] = coverage(grid.resample(dark))  # what is on the paper, as coverage
